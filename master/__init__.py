@@ -1,0 +1,1 @@
+"""telepredict: master package."""

@@ -1,0 +1,1 @@
+"""telepredict: netem package."""

@@ -1,0 +1,1 @@
+"""telepredict: predict package."""

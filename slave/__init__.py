@@ -1,0 +1,1 @@
+"""telepredict: slave package."""
