@@ -1,0 +1,502 @@
+"""Telemetry: the wire schema and a non-blocking Zenoh publisher.
+
+Every process of a run publishes time series on the key space
+
+    telepredict/<run>/<process>/<stream>          batched numeric columns
+    telepredict/<run>/<process>/events/<name>     rare JSON events
+
+``Telemetry.put(stream, t, values)`` only appends one row to an in-memory,
+bounded, per-stream column buffer on the caller's thread (a few µs, no Zenoh
+call).  A background thread flushes every 20 ms: one Zenoh put per stream per
+flush whose payload is a 24-byte header, the float64 ``t`` column and the
+float64 ``values`` (n × dim, row-major).  See docs/telemetry.md for the bytes.
+
+Discovery without a router on one host: the recorder LISTENS on a known
+endpoint (``DEFAULT_ENDPOINT`` = tcp/127.0.0.1:7447) and publishers CONNECT to
+it.  Multicast scouting and gossip are off; a publisher does not listen.  Pass
+``connect``/``listen`` (lists of endpoints) or ``config`` (a zenoh JSON5 file
+path, a ``zenoh.Config`` or a dict of overrides) to use a zenohd router or
+other hosts.  ``TELEPREDICT_ZENOH_CONNECT`` / ``TELEPREDICT_ZENOH_LISTEN``
+(comma separated) override the defaults when the arguments are None.
+
+If no peer is reachable nothing blocks: the session is opened on the flusher
+thread, puts to nobody cost nothing, buffers that fill are dropped and counted.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import re
+import struct
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+PREFIX = "telepredict"
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+ENV_CONNECT = "TELEPREDICT_ZENOH_CONNECT"
+ENV_LISTEN = "TELEPREDICT_ZENOH_LISTEN"
+FLUSH_PERIOD_S = 0.020
+DEFAULT_CAPACITY = 8192          # rows per stream held between two flushes
+
+# ---------------------------------------------------------------- schema ----
+
+MAGIC = b"TPTL"
+VERSION = 1
+DTYPE_F64 = 1
+# magic(4s) version(B) dtype(B) dim(H) n(I) dropped(I) first_seq(Q) = 24 bytes, little endian
+HEADER = struct.Struct("<4sBBHIIQ")
+HEADER_SIZE = HEADER.size
+assert HEADER_SIZE == 24
+
+_KEY_CHUNK = re.compile(r"^[^*$#?/\s]+$")
+
+
+class SchemaError(ValueError):
+    """A payload that is not a telepredict telemetry batch."""
+
+
+@dataclass(frozen=True)
+class Batch:
+    """One decoded payload: ``n`` rows of one stream."""
+
+    t: np.ndarray          # (n,) float64 seconds (publisher's time.monotonic())
+    values: np.ndarray     # (n, dim) float64
+    first_seq: int         # sequence number of row 0 (counts every put(), dropped ones too)
+    dropped: int           # rows this stream dropped at the publisher so far (saturating u32)
+    version: int = VERSION
+
+    @property
+    def n(self) -> int:
+        return int(self.t.shape[0])
+
+    @property
+    def dim(self) -> int:
+        return int(self.values.shape[1])
+
+
+def encode(t: Any, values: Any, first_seq: int = 0, dropped: int = 0) -> bytes:
+    """Encode rows into one payload. ``values`` is (n,), (n, dim) or scalar per row."""
+    t = np.ascontiguousarray(t, dtype="<f8").reshape(-1)
+    n = t.shape[0]
+    v = np.asarray(values, dtype="<f8")
+    if v.ndim == 1 and n != 0 and v.shape[0] == n:
+        v = v.reshape(n, 1)
+    elif v.ndim == 0:
+        v = v.reshape(1, 1)
+    if v.ndim != 2 or v.shape[0] != n:
+        raise SchemaError(f"values shape {np.shape(values)} does not match {n} time stamps")
+    dim = v.shape[1]
+    if not 0 <= dim <= 0xFFFF:
+        raise SchemaError(f"dim {dim} out of range")
+    header = HEADER.pack(MAGIC, VERSION, DTYPE_F64, dim, n, min(int(dropped), 0xFFFFFFFF), int(first_seq))
+    return header + t.tobytes() + np.ascontiguousarray(v).tobytes()
+
+
+def decode_batch(payload: bytes | bytearray | memoryview) -> Batch:
+    """Decode a payload; raises SchemaError with the reason if it is not valid."""
+    buf = memoryview(payload)
+    if len(buf) < HEADER_SIZE:
+        raise SchemaError(f"payload of {len(buf)} bytes is shorter than the {HEADER_SIZE}-byte header")
+    magic, version, dtype, dim, n, dropped, first_seq = HEADER.unpack_from(buf, 0)
+    if magic != MAGIC:
+        raise SchemaError(f"bad magic {bytes(magic)!r} (expected {MAGIC!r})")
+    if version != VERSION:
+        raise SchemaError(f"unsupported version {version} (this decoder reads {VERSION})")
+    if dtype != DTYPE_F64:
+        raise SchemaError(f"unsupported dtype code {dtype}")
+    expected = HEADER_SIZE + 8 * n * (1 + dim)
+    if len(buf) != expected:
+        raise SchemaError(f"payload is {len(buf)} bytes, header says {expected} (n={n}, dim={dim})")
+    t = np.frombuffer(buf, dtype="<f8", count=n, offset=HEADER_SIZE)
+    values = np.frombuffer(buf, dtype="<f8", count=n * dim, offset=HEADER_SIZE + 8 * n).reshape(n, dim)
+    return Batch(t=t, values=values, first_seq=first_seq, dropped=dropped, version=version)
+
+
+def decode(payload: bytes | bytearray | memoryview) -> tuple[np.ndarray, np.ndarray]:
+    """``payload -> (t (n,), values (n, dim))`` as float64 arrays (read-only views)."""
+    b = decode_batch(payload)
+    return b.t, b.values
+
+
+def key(run: str, process: str, stream: str) -> str:
+    return f"{PREFIX}/{run}/{process}/{stream}"
+
+
+def parse_key(key_expr: str) -> tuple[str, str, str]:
+    """``telepredict/<run>/<process>/<stream...>`` -> (run, process, stream)."""
+    parts = str(key_expr).split("/", 3)
+    if len(parts) != 4 or parts[0] != PREFIX:
+        raise SchemaError(f"key {key_expr!r} is not telepredict/<run>/<process>/<stream>")
+    return parts[1], parts[2], parts[3]
+
+
+def _check_chunk(what: str, s: str) -> str:
+    if not isinstance(s, str) or not _KEY_CHUNK.match(s):
+        raise ValueError(f"{what} {s!r}: use a non-empty name without '/', '*', '$', '#', '?' or spaces")
+    return s
+
+
+def _check_stream(s: str) -> str:
+    if not isinstance(s, str) or not s:
+        raise ValueError(f"stream {s!r}: a non-empty name")
+    for c in s.split("/"):
+        _check_chunk("stream part", c)
+    return s
+
+
+# ---------------------------------------------------------- zenoh config ----
+
+def _env_list(name: str) -> list[str] | None:
+    v = os.environ.get(name)
+    if v is None:
+        return None
+    return [e.strip() for e in v.split(",") if e.strip()]
+
+
+def zenoh_config(connect: Iterable[str] | None = (), listen: Iterable[str] | None = (),
+                 config: Any = None):
+    """A zenoh.Config: peer mode, multicast scouting and gossip off, explicit endpoints.
+
+    ``config`` may be a path to a zenoh JSON5 file (used as the base, our
+    defaults are then NOT applied except endpoints given explicitly), a
+    ``zenoh.Config`` (same), or a dict ``{"a/b": value}`` of overrides applied
+    on top of the defaults (values are JSON-encoded).
+    """
+    import zenoh
+
+    if isinstance(config, (str, os.PathLike)):
+        c = zenoh.Config.from_file(str(config))
+        base_is_user = True
+    elif config is not None and not isinstance(config, Mapping):
+        c = config
+        base_is_user = True
+    else:
+        c = zenoh.Config()
+        base_is_user = False
+    if not base_is_user:
+        c.insert_json5("mode", '"peer"')
+        c.insert_json5("scouting/multicast/enabled", "false")
+        c.insert_json5("scouting/gossip/enabled", "false")
+        c.insert_json5("listen/endpoints", json.dumps(list(listen or [])))
+        c.insert_json5("connect/endpoints", json.dumps(list(connect or [])))
+    else:
+        if listen:
+            c.insert_json5("listen/endpoints", json.dumps(list(listen)))
+        if connect:
+            c.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if isinstance(config, Mapping):
+        for k, v in config.items():
+            c.insert_json5(k, json.dumps(v))
+    return c
+
+
+# ------------------------------------------------------------- publisher ----
+
+class _Stream:
+    __slots__ = ("name", "dim", "cap", "t", "v", "n", "seq", "first", "dropped", "t2", "v2", "pub")
+
+    def __init__(self, name: str, dim: int, cap: int):
+        self.name = name
+        self.dim = dim
+        self.cap = cap
+        self.t = np.empty(cap)
+        self.v = np.empty((cap, dim))
+        self.t2 = np.empty(cap)          # the flusher's half of the double buffer
+        self.v2 = np.empty((cap, dim))
+        self.n = 0
+        self.seq = 0                     # next sequence number (every put, dropped or not)
+        self.first = 0                   # sequence number of row 0 of the current buffer
+        self.dropped = 0
+        self.pub = None
+
+
+class Telemetry:
+    """Publishes a process's telemetry; see the module docstring.
+
+    ``put`` never blocks and never raises for bad values (they are counted in
+    ``rejected``).  Counters: ``published`` (rows handed to Zenoh),
+    ``dropped`` (rows dropped because a stream buffer was full),
+    ``rejected`` (rows whose dim differs from the stream's first row or that
+    were not numbers), ``unmatched`` (rows flushed while no subscriber
+    matched — normal before the recorder is up), ``events``.
+    """
+
+    enabled = True
+
+    def __new__(cls, *args: Any, enabled: bool = True, **kwargs: Any):
+        if len(args) >= 5:
+            enabled = args[4]
+        if not enabled:
+            return NullTelemetry(*args, **kwargs)
+        return super().__new__(cls)
+
+    def __init__(self, run: str, process: str, connect: Iterable[str] | None = None,
+                 listen: Iterable[str] | None = None, enabled: bool = True, config: Any = None,
+                 *, capacity: int = DEFAULT_CAPACITY, flush_period: float = FLUSH_PERIOD_S,
+                 congestion: str = "block"):
+        self.run = _check_chunk("run", run)
+        self.process = _check_chunk("process", process)
+        if connect is None:
+            connect = _env_list(ENV_CONNECT)
+            if connect is None:
+                connect = [] if config is not None and not isinstance(config, Mapping) else [DEFAULT_ENDPOINT]
+        if listen is None:
+            listen = _env_list(ENV_LISTEN) or []
+        self.connect = list(connect)
+        self.listen = list(listen)
+        self._config = config
+        self.capacity = int(capacity)
+        self.flush_period = float(flush_period)
+        self._congestion = congestion
+        self._lock = threading.Lock()
+        self._streams: dict[str, _Stream] = {}
+        self._events: list[tuple[str, bytes]] = []
+        self._stop = threading.Event()
+        self._opened = threading.Event()
+        self._session = None
+        self.open_error: BaseException | None = None
+        self.published = 0
+        self.dropped = 0
+        self.rejected = 0
+        self.unmatched = 0
+        self.events = 0
+        self.flushes = 0
+        self.put_errors = 0
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name=f"telemetry-{process}", daemon=True)
+        self._thread.start()
+
+    # -- hot path ---------------------------------------------------------
+    def put(self, stream: str, t: float, values: Any) -> None:
+        """Append one row (caller's thread, no Zenoh call). Never blocks."""
+        s = self._streams.get(stream)
+        if s is None:
+            s = self._new_stream(stream, values)
+            if s is None:
+                return
+        with self._lock:
+            n = s.n
+            if n == 0:
+                s.first = s.seq
+            s.seq += 1
+            if n >= s.cap:
+                s.dropped += 1
+                self.dropped += 1
+                return
+            try:
+                if s.dim != 1 and not hasattr(values, "__len__"):
+                    raise ValueError("scalar for a vector stream")
+                s.v[n] = values
+                s.t[n] = t
+            except (ValueError, TypeError):
+                s.seq -= 1
+                self.rejected += 1
+                return
+            s.n = n + 1
+
+    def _new_stream(self, stream: str, values: Any) -> _Stream | None:
+        try:
+            _check_stream(stream)
+            dim = int(np.size(values))
+        except (ValueError, TypeError) as e:
+            self.rejected += 1
+            log.warning("telemetry: rejected stream %r: %s", stream, e)
+            return None
+        with self._lock:
+            s = self._streams.get(stream)
+            if s is None:
+                s = _Stream(stream, dim, self.capacity)
+                self._streams[stream] = s
+        return s
+
+    def event(self, name: str, data: Mapping[str, Any]) -> None:
+        """Queue a JSON event ``{"t": monotonic s, "data": {...}}`` on .../events/<name>."""
+        try:
+            _check_stream(name)
+            payload = json.dumps({"t": time.monotonic(), "data": data}, default=_json_default).encode()
+        except (ValueError, TypeError) as e:
+            self.rejected += 1
+            log.warning("telemetry: rejected event %r: %s", name, e)
+            return
+        with self._lock:
+            self._events.append((name, payload))
+
+    # -- status -------------------------------------------------------------
+    def stats(self) -> dict[str, int]:
+        return {"published": self.published, "dropped": self.dropped, "rejected": self.rejected,
+                "unmatched": self.unmatched, "events": self.events, "flushes": self.flushes,
+                "put_errors": self.put_errors}
+
+    def peers(self) -> int:
+        """Number of Zenoh peers/routers this session is connected to (0 until open)."""
+        s = self._session
+        if s is None:
+            return 0
+        try:
+            return len(list(s.info.peers_zid())) + len(list(s.info.routers_zid()))
+        except Exception:
+            return 0
+
+    def wait_connected(self, timeout: float = 5.0) -> bool:
+        """Block (not for control loops) until at least one peer is connected."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.peers() > 0:
+                return True
+            time.sleep(0.02)
+        return self.peers() > 0
+
+    # -- background -------------------------------------------------------
+    def _run(self) -> None:
+        try:
+            import zenoh
+            self._zenoh = zenoh
+            cfg = zenoh_config(self.connect, self.listen, self._config)
+            self._session = zenoh.open(cfg)
+        except BaseException as e:  # a bad config must not take the control loop down
+            self.open_error = e
+            log.error("telemetry: cannot open zenoh session (%s); telemetry is dropped", e)
+        finally:
+            self._opened.set()
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            next_t += self.flush_period
+            delay = next_t - time.monotonic()
+            if delay < -self.flush_period:
+                next_t = time.monotonic()
+                delay = 0
+            if self._stop.wait(max(delay, 0.0)):
+                break
+            self._flush()
+        self._flush()
+
+    def _flush(self) -> None:
+        with self._lock:
+            work = []
+            for s in self._streams.values():
+                if s.n:
+                    n = s.n
+                    s.t, s.t2 = s.t2, s.t
+                    s.v, s.v2 = s.v2, s.v
+                    s.n = 0
+                    work.append((s, n, s.first, s.dropped))
+            events, self._events = self._events, []
+        self.flushes += 1
+        session = self._session
+        if session is None:
+            # no session (open failed): count as dropped so nothing disappears silently
+            self.dropped += sum(n for _, n, _, _ in work)
+            return
+        for s, n, first, dropped in work:
+            payload = _encode_rows(s.t2, s.v2, n, first, dropped)
+            try:
+                if s.pub is None:
+                    cc = (self._zenoh.CongestionControl.DROP if self._congestion == "drop"
+                          else self._zenoh.CongestionControl.BLOCK)
+                    s.pub = session.declare_publisher(key(self.run, self.process, s.name),
+                                                      congestion_control=cc)
+                if not s.pub.matching_status.matching:
+                    self.unmatched += n
+                s.pub.put(payload)
+                self.published += n
+            except Exception as e:
+                self.put_errors += 1
+                self.dropped += n
+                log.debug("telemetry: put failed: %s", e)
+        for name, payload in events:
+            try:
+                session.put(key(self.run, self.process, f"events/{name}"), payload)
+                self.events += 1
+            except Exception as e:
+                self.put_errors += 1
+                log.debug("telemetry: event put failed: %s", e)
+
+    # -- lifecycle -------------------------------------------------------
+    def close(self, timeout: float = 5.0) -> None:
+        """Flush what is buffered and close the Zenoh session (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        self._stop.set()
+        self._thread.join(timeout)
+        s = self._session
+        if s is not None:
+            try:
+                for st in self._streams.values():
+                    if st.pub is not None:
+                        st.pub.undeclare()
+                s.close()
+            except Exception as e:
+                log.debug("telemetry: close: %s", e)
+        self._session = None
+
+    def __enter__(self) -> "Telemetry":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        try:
+            self.close(timeout=1.0)
+        except Exception:
+            pass
+
+
+def _encode_rows(t: np.ndarray, v: np.ndarray, n: int, first_seq: int, dropped: int) -> bytes:
+    header = HEADER.pack(MAGIC, VERSION, DTYPE_F64, v.shape[1], n, min(dropped, 0xFFFFFFFF), first_seq)
+    return header + t[:n].tobytes() + v[:n].tobytes()
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    raise TypeError(f"{type(o).__name__} is not JSON serialisable")
+
+
+class NullTelemetry:
+    """``enabled=False``: the same API, does nothing, costs a function call."""
+
+    enabled = False
+    published = dropped = rejected = unmatched = events = flushes = put_errors = 0
+    open_error = None
+
+    def __init__(self, run: str = "", process: str = "", *a: Any, **k: Any):
+        self.run, self.process = run, process
+        self.connect: list[str] = []
+        self.listen: list[str] = []
+
+    def put(self, stream: str, t: float, values: Any) -> None:
+        pass
+
+    def event(self, name: str, data: Mapping[str, Any]) -> None:
+        pass
+
+    def stats(self) -> dict[str, int]:
+        return {"published": 0, "dropped": 0, "rejected": 0, "unmatched": 0, "events": 0,
+                "flushes": 0, "put_errors": 0}
+
+    def peers(self) -> int:
+        return 0
+
+    def wait_connected(self, timeout: float = 0.0) -> bool:
+        return False
+
+    def close(self, timeout: float = 0.0) -> None:
+        pass
+
+    def __enter__(self) -> "NullTelemetry":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        pass
