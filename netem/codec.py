@@ -1,0 +1,266 @@
+"""Versioned binary codec for the datagrams master and slave exchange.
+
+Pure functions and plain objects only: no sockets, no clocks. The wire format
+(all integers little-endian) is documented byte by byte in docs/link.md:
+
+    off  size  field
+      0     4  magic  b"TPLK"
+      4     1  version (1)
+      5     1  kind (Kind)
+      6     1  flags (HAS_TRUTH | TAGGED | HAS_ECHO)
+      7     1  count: number of float64 values (0..MAX_VALUES)
+      8     8  session id (u64, random per process start)
+     16     8  sequence number (u64, per session, starts at 1)
+     24     8  sample time ns (i64, sender's clock)
+     32     8  send time ns (i64, sender's clock)
+     40     8  echo send time ns (i64): the peer's send time of the last datagram we accepted
+     48     8  echo hold ns (i64): how long we held it (our send time - our receive time)
+     56  8*n   values (float64)
+      .  8*n   truth (float64), only if HAS_TRUTH
+      .    16  tag: HMAC-SHA256(key, everything before the tag)[:16], only if TAGGED
+
+A decoder with a key rejects untagged and wrongly tagged datagrams; a decoder
+without a key ignores a tag (it cannot check it). Every rejection is a
+:class:`DecodeError` whose ``cause`` is one of :data:`CAUSES`.
+"""
+from __future__ import annotations
+
+import enum
+import hashlib
+import hmac
+import math
+import struct
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "MAGIC", "VERSION", "Kind", "HAS_TRUTH", "TAGGED", "HAS_ECHO", "HEADER", "HEADER_SIZE",
+    "TAG_SIZE", "MAX_VALUES", "MAX_DATAGRAM", "CAUSES", "DecodeError", "Message",
+    "encode", "decode", "Decoder", "Tagger",
+]
+
+MAGIC = b"TPLK"
+VERSION = 1
+
+
+class Kind(enum.IntEnum):
+    """Message kinds. HELLO announces a new session (a peer restart is accepted at once
+    from the paired address); BYE says the session ends (the next new session is accepted
+    without waiting for the silence timeout)."""
+    MOTION = 1
+    FORCE = 2
+    HEARTBEAT = 3
+    HELLO = 4
+    BYE = 5
+
+
+_KINDS = frozenset(int(k) for k in Kind)
+_KIND_OF = tuple(Kind(i) if i in _KINDS else None for i in range(256))   # u8 -> Kind, without Enum lookup cost
+
+HAS_TRUTH = 0x01   # a truth block (same count as values) follows the values
+TAGGED = 0x02      # a 16-byte HMAC-SHA256 tag ends the datagram
+HAS_ECHO = 0x04    # echo fields are meaningful
+_KNOWN_FLAGS = HAS_TRUTH | TAGGED | HAS_ECHO
+
+HEADER = struct.Struct("<4sBBBBQQqqqq")
+HEADER_SIZE = HEADER.size          # 56
+TAG_SIZE = 16
+MAX_VALUES = 64
+MAX_DATAGRAM = HEADER_SIZE + 2 * 8 * MAX_VALUES + TAG_SIZE   # 1096 bytes, below any MTU-ish limit
+_U64 = (1 << 64) - 1
+_I64_MIN, _I64_MAX = -(1 << 63), (1 << 63) - 1
+
+#: every cause a DecodeError can carry, in the order the checks run
+CAUSES = ("short", "oversize", "magic", "version", "kind", "flags", "length",
+          "untagged", "tag", "nonfinite")
+
+
+class DecodeError(ValueError):
+    """A datagram that is not a valid message. ``cause`` is one of :data:`CAUSES`."""
+
+    def __init__(self, cause: str, detail: str):
+        super().__init__(f"{cause}: {detail}")
+        self.cause = cause
+
+
+@dataclass(slots=True)
+class Message:
+    """One decoded datagram. Times are integer ns on the *sender's* clock (use
+    ``Link.to_local_ns`` to convert). ``truth`` is ground truth carried only because
+    this is a simulation: for evaluation, never for prediction."""
+    kind: Kind
+    session: int
+    seq: int
+    sample_time_ns: int
+    send_time_ns: int
+    values: np.ndarray
+    truth: np.ndarray | None = None
+    echo_send_ns: int | None = None    # peer's echo of our send time (None if HAS_ECHO unset)
+    echo_hold_ns: int = 0
+    flags: int = 0
+    recv_time_ns: int | None = None    # set by Link: local clock when the datagram was read
+    addr: tuple | None = None          # set by Link: source address
+
+
+class Tagger:
+    """HMAC-SHA256 with the key's inner/outer pads precomputed (RFC 2104, identical
+    output to ``hmac.digest(key, data, "sha256")``; ~2.5x faster per call)."""
+
+    __slots__ = ("key", "_inner", "_outer")
+
+    def __init__(self, key: bytes):
+        if not isinstance(key, (bytes, bytearray)):
+            raise TypeError(f"key must be bytes, got {type(key).__name__}; load it with netem.keys.load_key(path)")
+        if len(key) < 16:
+            raise ValueError(f"key is {len(key)} bytes; use at least 16 (python -m netem keygen makes 32)")
+        self.key = bytes(key)
+        k = self.key if len(self.key) <= 64 else hashlib.sha256(self.key).digest()
+        k = k.ljust(64, b"\0")
+        self._inner = hashlib.sha256(bytes(b ^ 0x36 for b in k))
+        self._outer = hashlib.sha256(bytes(b ^ 0x5C for b in k))
+
+    def tag(self, data) -> bytes:
+        i = self._inner.copy()
+        i.update(data)
+        o = self._outer.copy()
+        o.update(i.digest())
+        return o.digest()[:TAG_SIZE]
+
+
+def _tagger(key) -> Tagger | None:
+    if key is None:
+        return None
+    if isinstance(key, Tagger):
+        return key
+    return Tagger(key)
+
+
+def _as_f64(x, name: str) -> np.ndarray:
+    a = np.asarray(x, dtype="<f8")
+    if a.ndim == 0:
+        a = a.reshape(1)
+    elif a.ndim != 1:
+        a = a.reshape(-1)
+    return a
+
+
+def encode(msg: Message, key: bytes | Tagger | None = None) -> bytes:
+    """Encode ``msg`` (its kind, session, seq, times, echo fields, values, truth).
+
+    Raises ValueError with the reason for values the receiver would reject (NaN/inf,
+    more than MAX_VALUES, truth of another length, fields out of range), so a sender
+    never puts an undecodable datagram on the wire. ``key`` tags the datagram."""
+    values = _as_f64(msg.values, "values")
+    n = values.shape[0]
+    if n > MAX_VALUES:
+        raise ValueError(f"{n} values in one datagram; the codec carries at most {MAX_VALUES}")
+    flags = 0
+    if msg.truth is not None:
+        truth = _as_f64(msg.truth, "truth")
+        if truth.shape[0] != n:
+            raise ValueError(f"truth has {truth.shape[0]} values but values has {n}; they must match")
+        payload = values.tobytes() + truth.tobytes()
+        flags |= HAS_TRUTH
+        check = math.isfinite(values.dot(_ZEROS[n]) + truth.dot(_ZEROS[n])) if n else True
+    else:
+        payload = values.tobytes()
+        check = math.isfinite(values.dot(_ZEROS[n])) if n else True
+    if not check:
+        raise ValueError("values or truth contain NaN or inf; clamp or drop the sample before sending "
+                         "(the receiver would reject it as 'nonfinite')")
+    kind = msg.kind
+    if kind not in _KINDS:
+        raise ValueError(f"unknown message kind {msg.kind!r}; use netem.codec.Kind")
+    echo_send = msg.echo_send_ns
+    if echo_send is not None:
+        flags |= HAS_ECHO
+    else:
+        echo_send = 0
+    tagger = _tagger(key)
+    if tagger is not None:
+        flags |= TAGGED
+    try:
+        head = HEADER.pack(MAGIC, VERSION, kind, flags, n, msg.session, msg.seq, msg.sample_time_ns, msg.send_time_ns, echo_send, msg.echo_hold_ns)
+    except struct.error as e:
+        raise ValueError(f"header field out of range ({e}): session and seq are u64, times are i64 ns") from None
+    data = head + payload
+    if tagger is not None:
+        data += tagger.tag(data)
+    return data
+
+
+class Decoder:
+    """Decode datagrams, with a key (tags required and checked) or without.
+
+    ``decode(data)`` returns a :class:`Message` or raises :class:`DecodeError`.
+    The checks run in the order of :data:`CAUSES`; the tag is checked before the
+    values are looked at, so a stranger's datagram never reaches the value check."""
+
+    __slots__ = ("_tagger",)
+
+    def __init__(self, key: bytes | Tagger | None = None):
+        self._tagger = _tagger(key)
+
+    @property
+    def keyed(self) -> bool:
+        return self._tagger is not None
+
+    def decode(self, data) -> Message:
+        size = len(data)
+        if size < HEADER_SIZE:
+            raise DecodeError("short", f"{size} bytes, header needs {HEADER_SIZE}")
+        if size > MAX_DATAGRAM:
+            raise DecodeError("oversize", f"{size} bytes, at most {MAX_DATAGRAM}")
+        magic, version, kind, flags, n, session, seq, t_sample, t_send, echo_send, echo_hold = \
+            HEADER.unpack_from(data)
+        if magic != MAGIC:
+            raise DecodeError("magic", f"magic {magic!r}, expected {MAGIC!r}")
+        if version != VERSION:
+            raise DecodeError("version", f"version {version}, this build speaks {VERSION}")
+        kind_ = _KIND_OF[kind]
+        if kind_ is None:
+            raise DecodeError("kind", f"unknown kind {kind}")
+        if flags & ~_KNOWN_FLAGS:
+            raise DecodeError("flags", f"unknown flag bits {flags & ~_KNOWN_FLAGS:#x}")
+        if n > MAX_VALUES:
+            raise DecodeError("oversize", f"{n} values, at most {MAX_VALUES}")
+        nv = 2 * n if flags & HAS_TRUTH else n
+        body = HEADER_SIZE + 8 * nv
+        tagged = flags & TAGGED
+        expected = body + TAG_SIZE if tagged else body
+        if size != expected:
+            raise DecodeError("length", f"{size} bytes, header says {expected}")
+        tagger = self._tagger
+        if tagger is not None:
+            if not tagged:
+                raise DecodeError("untagged", "a key is configured but the datagram carries no tag")
+            mv = memoryview(data)
+            if not hmac.compare_digest(tagger.tag(mv[:body]), mv[body:]):
+                raise DecodeError("tag", "tag does not match (wrong key or altered datagram)")
+        if nv:
+            payload = np.frombuffer(data, dtype="<f8", count=nv, offset=HEADER_SIZE)
+            if not math.isfinite(payload.dot(_ZEROS[nv])):
+                raise DecodeError("nonfinite", "NaN or inf in values/truth")
+            if flags & HAS_TRUTH:
+                values, truth = payload[:n], payload[n:]
+            else:
+                values, truth = payload, None
+        else:
+            values = _EMPTY
+            truth = _EMPTY if flags & HAS_TRUTH else None
+        return Message(kind_, session, seq, t_sample, t_send, values, truth,
+                       echo_send if flags & HAS_ECHO else None, echo_hold, flags)
+
+    __call__ = decode
+
+
+_EMPTY = np.zeros(0)
+_EMPTY.flags.writeable = False
+# a·0 is 0 for every finite a and NaN for NaN/inf: one dot product checks a whole payload exactly
+_ZEROS = [np.zeros(i) for i in range(2 * MAX_VALUES + 1)]
+
+
+def decode(data, key: bytes | Tagger | None = None) -> Message:
+    """One-shot decode; for many datagrams keep a :class:`Decoder` (it precomputes the key)."""
+    return Decoder(key).decode(data)
