@@ -1,0 +1,353 @@
+"""Simulated operator: minimum-jerk reaching, physiological tremor, trace replay,
+and an optional hand impedance so the rendered force pushes back on the hand.
+
+Functional core: every model takes the time ``t`` (s) as an argument and reads no
+clock; randomness comes from a seeded ``numpy.random.Generator``. Poses are device
+space ``(x, y, z, roll)`` in m and rad. Models and equations: ``docs/master.md``.
+
+- :class:`MinimumJerkPath` — Flash & Hogan (1985) point-to-point minimum jerk:
+  each segment is the quintic ``p0 + (p1 - p0) s(tau)``,
+  ``s = 10 tau^3 - 15 tau^4 + 6 tau^5``, ``tau = (t - t0) / T``, so velocity and
+  acceleration are zero at every waypoint (the hand stops at each one; no
+  via-point blending).
+- :class:`Tremor` — per translational axis a sum of K sinusoids, one frequency
+  drawn uniformly in each of K equal sub-bands of [8, 12] Hz, random phases;
+  amplitudes scaled so the RMS over ``[0, duration]`` equals the drawn RMS.
+- :class:`TraceReplay` — a CSV ``time,x,y,z,roll`` interpolated linearly.
+- :class:`HandImpedance` — deviation ``e = x - x_d`` from the intended path obeys
+  ``m e'' + b e' + k e = F_ext`` (exact zero-order-hold discretisation).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from master.scenario import DEVICE_HALF_RANGE, HandSpec, Scenario, TremorSpec, Waypoint
+
+__all__ = ["MinimumJerkPath", "Tremor", "TraceReplay", "HandImpedance", "Operator",
+           "min_jerk", "operator_rng"]
+
+#: Salt mixed into the run seed for the operator's generator (independent streams).
+_RNG_SALT = 0x0DE7A7
+
+
+def operator_rng(seed: int) -> np.random.Generator:
+    """The operator's generator for a run ``seed`` (independent of other components)."""
+    return np.random.default_rng([int(seed), _RNG_SALT])
+
+
+def min_jerk(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Normalised minimum-jerk profile: s, ds/dtau, d2s/dtau2 for tau in [0, 1]."""
+    tau = np.clip(tau, 0.0, 1.0)
+    t2 = tau * tau
+    s = t2 * tau * (10.0 + tau * (-15.0 + 6.0 * tau))
+    ds = 30.0 * t2 * (1.0 - tau) ** 2
+    dds = 60.0 * tau * (1.0 + tau * (-3.0 + 2.0 * tau))
+    return s, ds, dds
+
+
+class MinimumJerkPath:
+    """Point-to-point minimum-jerk motion through waypoints (device space).
+
+    The path starts at ``start``, holds ``initial_hold`` s, then for each waypoint
+    moves there in ``move`` s (a quintic, zero velocity/acceleration at both ends)
+    and dwells ``hold`` s. With ``repeat`` the waypoint list is replayed cyclically
+    until ``duration``; afterwards (and before t = 0) the pose is held.
+    """
+
+    def __init__(self, start, waypoints: tuple[Waypoint, ...] | list[Waypoint],
+                 initial_hold: float = 0.0, repeat: bool = False, duration: float | None = None):
+        if not waypoints:
+            raise ValueError("MinimumJerkPath needs at least one waypoint")
+        if repeat and duration is None:
+            raise ValueError("MinimumJerkPath(repeat=True) needs a duration")
+        p = np.asarray(start, dtype=float).reshape(4)
+        t = float(initial_hold)
+        t0s, Ts, p0s, p1s = [], [], [], []
+        while True:
+            for w in waypoints:
+                if w.move <= 0 or w.hold < 0:
+                    raise ValueError(f"waypoint {w}: move must be > 0 s and hold >= 0 s")
+                q = np.asarray(w.pos, dtype=float).reshape(4)
+                t0s.append(t); Ts.append(w.move); p0s.append(p); p1s.append(q)
+                t += w.move + w.hold
+                p = q
+            if not repeat or t >= duration:  # type: ignore[operator]
+                break
+        self.start = np.asarray(start, dtype=float).reshape(4)
+        self.t0 = np.array(t0s)
+        self.T = np.array(Ts)
+        self.p0 = np.array(p0s)
+        self.p1 = np.array(p1s)
+        self.end_time = t
+
+    @property
+    def arrival_times(self) -> np.ndarray:
+        """Time each segment reaches its waypoint (s)."""
+        return self.t0 + self.T
+
+    def evaluate(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position, velocity, acceleration at ``t`` (scalar -> (4,), array -> (n, 4))."""
+        ta = np.asarray(t, dtype=float)
+        tt = np.atleast_1d(ta)
+        # the last segment that has started (before the first: -1 -> hold start)
+        i = np.searchsorted(self.t0, tt, side="right") - 1
+        before = i < 0
+        ic = np.maximum(i, 0)
+        T = self.T[ic]
+        tau = (tt - self.t0[ic]) / T
+        s, ds, dds = min_jerk(tau)
+        D = self.p1[ic] - self.p0[ic]
+        pos = self.p0[ic] + D * s[:, None]
+        vel = D * (ds / T)[:, None]
+        acc = D * (dds / (T * T))[:, None]
+        pos[before] = self.start
+        vel[before] = 0.0
+        acc[before] = 0.0
+        if ta.ndim == 0:
+            return pos[0], vel[0], acc[0]
+        return pos, vel, acc
+
+    def position(self, t):
+        return self.evaluate(t)[0]
+
+
+class Tremor:
+    """Physiological tremor, a deterministic function of ``t`` once drawn.
+
+    x_a(t) = sum_k A_a sin(2 pi f_ak t + phi_ak) for the x, y, z axes (and roll when
+    ``roll_rms`` > 0), f_ak ~ U(sub-band k of ``band``), phi_ak ~ U(0, 2 pi). The
+    per-axis RMS r ~ U(rms_low, rms_high) is drawn once per operator; A_a is set so
+    the RMS over [0, duration] sampled at 1 kHz equals r exactly (roll: roll_rms).
+    """
+
+    def __init__(self, spec: TremorSpec, duration: float, rng: np.random.Generator):
+        lo, hi = spec.band
+        K = int(spec.components)
+        edges = np.linspace(lo, hi, K + 1)
+        self.rms = float(rng.uniform(spec.rms[0], spec.rms[1])) if spec.rms[1] > spec.rms[0] \
+            else float(spec.rms[0])
+        self.freq = edges[:-1] + rng.random((4, K)) * (edges[1:] - edges[:-1])   # (4, K) Hz
+        self.phase = rng.uniform(0.0, 2.0 * math.pi, (4, K))
+        self.amp = np.zeros(4)
+        target = np.array([self.rms, self.rms, self.rms, spec.roll_rms])
+        grid = np.arange(0.0, max(duration, 1.0), 1e-3)
+        unit = self._raw(grid, np.ones(4))
+        got = np.sqrt(np.mean(unit ** 2, axis=0))
+        self.amp = np.where(got > 0, target / np.where(got > 0, got, 1.0), 0.0)
+        self.spec = spec
+
+    def _raw(self, t: np.ndarray, amp: np.ndarray) -> np.ndarray:
+        arg = 2.0 * math.pi * self.freq[None, :, :] * t[:, None, None] + self.phase[None]
+        return amp[None, :] * np.sin(arg).sum(axis=2)
+
+    def offset(self, t):
+        """Tremor displacement at ``t``: (4,) for a scalar, (n, 4) for an array."""
+        ta = np.asarray(t, dtype=float)
+        out = self._raw(np.atleast_1d(ta), self.amp)
+        return out[0] if ta.ndim == 0 else out
+
+
+class TraceReplay:
+    """A recorded device-space trace, linearly interpolated; held before/after."""
+
+    HEADER = ("time", "x", "y", "z", "roll")
+
+    def __init__(self, time: np.ndarray, pose: np.ndarray, source: str = "<array>"):
+        self.time = np.asarray(time, dtype=float)
+        self.pose = np.asarray(pose, dtype=float)
+        self.source = source
+        if self.time.ndim != 1 or self.pose.shape != (self.time.size, 4) or self.time.size < 2:
+            raise ValueError(f"{source}: a trace needs >= 2 rows of time and (x, y, z, roll)")
+        if np.any(np.diff(self.time) <= 0):
+            raise ValueError(f"{source}: time must be strictly increasing")
+
+    @classmethod
+    def from_csv(cls, path: str | Path) -> "TraceReplay":
+        """Read ``time,x,y,z,roll`` (s, m, m, m, rad). ValueError naming file and line."""
+        path = Path(path)
+        try:
+            f = path.open(newline="", encoding="utf-8")
+        except OSError as e:
+            raise ValueError(f"{path}: cannot open trace: {e.strerror or e}") from None
+        rows: list[list[float]] = []
+        with f:
+            reader = csv.reader(f)
+            header = next(reader, None)
+            if header is None or tuple(h.strip().lower() for h in header) != cls.HEADER:
+                raise ValueError(f"{path}: line 1: header must be exactly "
+                                 f"'{','.join(cls.HEADER)}', got {','.join(header or [])!r}")
+            last_t = -math.inf
+            for lineno, row in enumerate(reader, start=2):
+                if not row or all(not c.strip() for c in row):
+                    continue
+                if len(row) != 5:
+                    raise ValueError(f"{path}: line {lineno}: expected 5 columns "
+                                     f"(time,x,y,z,roll), got {len(row)}")
+                try:
+                    vals = [float(c) for c in row]
+                except ValueError:
+                    raise ValueError(f"{path}: line {lineno}: not a number in {row!r}") from None
+                if not all(math.isfinite(v) for v in vals):
+                    raise ValueError(f"{path}: line {lineno}: values must be finite, got {row!r}")
+                if vals[0] <= last_t:
+                    raise ValueError(f"{path}: line {lineno}: time {vals[0]} s is not after the "
+                                     f"previous row's {last_t} s (must be strictly increasing)")
+                for name, v in zip("xyz", vals[1:4]):
+                    if abs(v) > DEVICE_HALF_RANGE + 1e-12:
+                        raise ValueError(
+                            f"{path}: line {lineno}: {name} = {v} is outside the device workspace "
+                            f"[-{DEVICE_HALF_RANGE}, {DEVICE_HALF_RANGE}] m (values must be metres "
+                            "in device space, not mm)")
+                last_t = vals[0]
+                rows.append(vals)
+        if len(rows) < 2:
+            raise ValueError(f"{path}: a trace needs at least 2 data rows, got {len(rows)}")
+        a = np.array(rows)
+        return cls(a[:, 0], a[:, 1:], str(path))
+
+    @property
+    def duration(self) -> float:
+        return float(self.time[-1])
+
+    def position(self, t):
+        ta = np.asarray(t, dtype=float)
+        tt = np.atleast_1d(ta)
+        out = np.stack([np.interp(tt, self.time, self.pose[:, j]) for j in range(4)], axis=1)
+        return out[0] if ta.ndim == 0 else out
+
+    def evaluate(self, t):
+        """Position, piecewise-constant velocity, zero acceleration (linear interpolation)."""
+        ta = np.asarray(t, dtype=float)
+        tt = np.atleast_1d(ta)
+        pos = self.position(tt)
+        slope = np.diff(self.pose, axis=0) / np.diff(self.time)[:, None]
+        i = np.searchsorted(self.time, tt, side="right") - 1
+        inside = (i >= 0) & (i < self.time.size - 1)
+        vel = np.zeros_like(pos)
+        vel[inside] = slope[i[inside]]
+        acc = np.zeros_like(pos)
+        if ta.ndim == 0:
+            return pos[0], vel[0], acc[0]
+        return pos, vel, acc
+
+
+class HandImpedance:
+    """The operator's arm as a mass-spring-damper around the intended path.
+
+    With deviation ``e = x - x_d`` (x, y, z; the operator's feedforward makes the
+    free hand follow x_d exactly), ``m e'' + b e' + k e = F_ext`` where F_ext is the
+    force the device applies to the hand (N, device frame). Discretised exactly for
+    a force held constant over ``dt`` (zero-order hold), so it is stable for any dt.
+    Roll is not affected (the device renders no torque). A steady force F displaces
+    the hand by F / k.
+    """
+
+    def __init__(self, mass: float = 1.0, stiffness: float = 400.0, damping: float = 28.0):
+        if not (mass > 0 and stiffness > 0 and damping >= 0):
+            raise ValueError("HandImpedance: mass > 0 kg, stiffness > 0 N/m, damping >= 0 N s/m")
+        self.mass, self.stiffness, self.damping = float(mass), float(stiffness), float(damping)
+        self._dt: float | None = None
+        self._Ad = self._Bd = None
+        self.reset()
+
+    @classmethod
+    def from_spec(cls, spec: HandSpec) -> "HandImpedance":
+        return cls(spec.mass, spec.stiffness, spec.damping)
+
+    def reset(self) -> None:
+        self.e = np.zeros(3)      # deviation (m)
+        self.ed = np.zeros(3)     # deviation rate (m/s)
+        self.t: float | None = None
+
+    def _discretise(self, dt: float) -> None:
+        from scipy.linalg import expm
+
+        m, k, b = self.mass, self.stiffness, self.damping
+        # augmented [[A, B], [0, 0]] gives Ad and Bd in one exponential
+        M = np.zeros((3, 3))
+        M[0, 1] = 1.0
+        M[1, 0], M[1, 1], M[1, 2] = -k / m, -b / m, 1.0 / m
+        E = expm(M * dt)
+        self._Ad, self._Bd, self._dt = E[:2, :2], E[:2, 2], dt
+
+    def step(self, t: float, dt: float, intended_pos, external_force) -> np.ndarray:
+        """Advance ``dt`` s under ``external_force`` (3,) N; return the hand pose (4,)."""
+        if not (dt > 0 and math.isfinite(dt)):
+            raise ValueError(f"HandImpedance.step: dt must be a finite number > 0 s, got {dt}")
+        f = np.asarray(external_force, dtype=float).reshape(-1)
+        if f.shape != (3,):
+            raise ValueError(f"HandImpedance.step: external_force must have 3 components (N), got {f.shape}")
+        if not np.all(np.isfinite(f)):
+            f = np.zeros(3)
+        if self._dt != dt:
+            self._discretise(dt)
+        s = np.stack([self.e, self.ed])               # (2, 3)
+        s = self._Ad @ s + np.outer(self._Bd, f)      # type: ignore[operator]
+        self.e, self.ed = s[0], s[1]
+        self.t = t
+        pos = np.array(intended_pos, dtype=float).reshape(4)
+        pos[:3] += self.e
+        return pos
+
+
+@dataclass
+class Operator:
+    """A simulated operator: a path (min-jerk or trace) + tremor (+ hand impedance)."""
+
+    path: MinimumJerkPath | TraceReplay
+    tremor: Tremor | None
+    hand: HandImpedance | None
+    duration: float
+    seed: int = 0
+
+    @classmethod
+    def from_scenario(cls, sc: Scenario, seed: int | None = None) -> "Operator":
+        """Build from a scenario; ``seed`` defaults to the scenario's ``seed``."""
+        seed = sc.seed if seed is None else int(seed)
+        rng = operator_rng(seed)
+        o = sc.operator
+        path: MinimumJerkPath | TraceReplay
+        if o.trace is not None:
+            path = TraceReplay.from_csv(o.trace)
+        else:
+            path = MinimumJerkPath(o.start, o.waypoints, o.initial_hold, o.repeat, sc.duration)
+        tremor = Tremor(o.tremor, sc.duration, rng) if o.tremor.enabled else None
+        hand = HandImpedance.from_spec(o.hand) if o.hand.enabled else None
+        return cls(path, tremor, hand, sc.duration, seed)
+
+    def intended(self, t):
+        """The intended (tremor-free) pose at ``t``: (4,) or (n, 4)."""
+        return self.path.evaluate(t)[0]
+
+    def velocity(self, t):
+        return self.path.evaluate(t)[1]
+
+    def acceleration(self, t):
+        return self.path.evaluate(t)[2]
+
+    def tremor_offset(self, t):
+        if self.tremor is None:
+            return np.zeros(np.shape(t) + (4,))
+        return self.tremor.offset(t)
+
+    def position(self, t):
+        """Hand pose without interaction: intended(t) + tremor(t). (4,) or (n, 4)."""
+        return self.intended(t) + self.tremor_offset(t)
+
+    def step(self, t: float, dt: float, external_force=None) -> np.ndarray:
+        """Hand pose at ``t`` for the loop: with a hand impedance the force the device
+        applies to the hand (N, device frame) over the last ``dt`` displaces it;
+        tremor is added after the arm dynamics (it is not low-passed by the arm)."""
+        if self.hand is None or external_force is None:
+            return np.asarray(self.position(t), dtype=float)
+        return self.hand.step(t, dt, self.intended(t), external_force) + self.tremor_offset(t)
+
+    def reset(self) -> None:
+        if self.hand is not None:
+            self.hand.reset()
