@@ -1,1 +1,34 @@
-"""telepredict: predict package."""
+"""telepredict.predict: delay-compensating predictors (PF, KF, EKF, hold-last) behind one protocol.
+
+    p = predict.make("pf", model="motion", particles=200, seed=1, dim=4)
+    p.observe(sample_time, value, u=None); p.predict(now, u=None)
+"""
+from __future__ import annotations
+
+from . import metrics, models
+from .base import HoldLast, Predictor
+from .kalman import ExtendedKalmanFilter, KalmanFilter
+from .models import ContactModel, ForceModel, GammaNoise, GaussianNoise, Model, MotionModel, make_model
+from .pf import ParticleFilter
+
+FILTERS = ("pf", "kf", "ekf", "hold")
+_PF_KEYS = ("resampler", "ess_threshold", "kld_min", "kld_max", "kld_epsilon", "kld_delta")
+
+
+def make(kind: str, model="motion", particles=200, seed=0, dim=1, **params) -> Predictor:
+    """A predictor by kind; params go to the model, except the PF's resampling/KLD options."""
+    if kind not in FILTERS:
+        raise ValueError(f"unknown filter {kind!r}; choose one of {list(FILTERS)}")
+    pf_opts = {k: params.pop(k) for k in _PF_KEYS if k in params}
+    if pf_opts and kind != "pf":
+        raise ValueError(f"options {sorted(pf_opts)} apply to 'pf' only")
+    if kind == "hold":
+        return HoldLast(dim=model.dim if isinstance(model, Model) else dim)
+    m = make_model(model, dim=dim, **params)
+    if kind == "pf":
+        return ParticleFilter(m, particles=particles, seed=seed, **pf_opts)
+    return (KalmanFilter if kind == "kf" else ExtendedKalmanFilter)(m, seed=seed)
+
+
+__all__ = ["make", "metrics", "models", "Predictor", "ParticleFilter", "KalmanFilter", "ExtendedKalmanFilter",
+           "HoldLast", "GammaNoise", "GaussianNoise", "Model", "MotionModel", "ForceModel", "ContactModel", "FILTERS"]

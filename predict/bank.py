@@ -1,0 +1,90 @@
+"""A bank of named predictors fed the same delayed stream.
+
+Both ends of the teleoperator run one: the predictor in charge (its output
+drives the arm or the hand) and the others in shadow on the identical
+samples, so every run compares them. Seeds are derived per predictor from the
+run's seed so adding a predictor does not change the others' random streams.
+"""
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import make
+
+
+def component_seed(seed: int, name: str) -> int:
+    """A stable 63-bit seed for one named component of a run seeded with ``seed``."""
+    ss = np.random.SeedSequence([int(seed) & 0xFFFFFFFF, zlib.crc32(name.encode())])
+    return int(ss.generate_state(2, dtype=np.uint64)[0] >> np.uint64(1))
+
+
+@dataclass(frozen=True)
+class PredictorSpec:
+    """What to build: ``predict.make(kind, model=model, ...)`` and whether it takes the input u."""
+
+    kind: str
+    model: str
+    uses_input: bool = False
+
+
+#: Signal-only predictors every stream runs.
+SIGNAL_ONLY = ("pf", "kf", "ekf", "hold")
+
+
+def standard_specs(model: str, with_contact: bool = False) -> dict[str, PredictorSpec]:
+    """The paper's set (pf, kf, ekf, hold) on ``model``, plus the input-aware contact PF."""
+    specs = {k: PredictorSpec(k, model) for k in SIGNAL_ONLY}
+    if with_contact:
+        specs = {"pf_contact": PredictorSpec("pf", "contact", uses_input=True), **specs}
+    return specs
+
+
+class PredictorBank:
+    """Named predictors observing one stream; ``predict_all`` gives each one's estimate."""
+
+    def __init__(self, specs: dict[str, PredictorSpec], *, dim: int, particles=200, seed: int = 0,
+                 model_params: dict | None = None):
+        self.specs = dict(specs)
+        self.dim = dim
+        self.predictors = {}
+        for name, spec in self.specs.items():
+            kwargs = dict(model_params or {}).get(spec.model, {})
+            if spec.kind == "pf":
+                kwargs = {"particles": particles, **kwargs}
+            self.predictors[name] = make(spec.kind, model=spec.model, dim=dim,
+                                         seed=component_seed(seed, name), **kwargs)
+        self.accepted = 0
+        self.ignored = 0
+
+    @property
+    def names(self) -> list[str]:
+        return list(self.predictors)
+
+    @property
+    def last_sample_time(self) -> float | None:
+        return next(iter(self.predictors.values())).last_sample_time
+
+    def observe(self, t: float, value, u=None) -> bool:
+        """Feed one sample (sample time ``t``) to every predictor; False if it was too old."""
+        ok = False
+        for name, p in self.predictors.items():
+            ok |= bool(p.observe(t, value, u=u if self.specs[name].uses_input else None))
+        if ok:
+            self.accepted += 1
+        else:
+            self.ignored += 1
+        return ok
+
+    def predict_all(self, t: float, u=None) -> dict[str, np.ndarray]:
+        return {name: p.predict(t, u=u if self.specs[name].uses_input else None)
+                for name, p in self.predictors.items()}
+
+    def reset(self) -> None:
+        for p in self.predictors.values():
+            p.reset()
+
+    def diagnostics(self, name: str) -> dict:
+        return self.predictors[name].diagnostics()

@@ -1,0 +1,94 @@
+"""The predictor protocol: sample-time ordering, counters and input checks, shared by all filters."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+class Predictor:
+    """observe(sample_time, value, u) / predict(time, u) with late, lost and out-of-order samples.
+
+    The state always refers to the newest sample time; an older or duplicate sample is
+    counted and ignored so it cannot corrupt the state.  predict() never mutates it.
+    """
+
+    kind = "predictor"
+
+    def __init__(self, dim: int):
+        self.dim = int(dim)
+        self.reset()
+
+    def reset(self):
+        self.last_sample_time: float | None = None
+        self._last_u = None
+        self._counts = {"observed": 0, "out_of_order": 0, "duplicates": 0, "nonfinite": 0}
+        self._reset_state()
+
+    def _vec(self, value, what):
+        a = np.asarray(value, dtype=float).reshape(-1)
+        if a.shape[0] != self.dim:
+            raise ValueError(f"{what} has {a.shape[0]} values, the predictor has dim={self.dim}")
+        return a
+
+    def observe(self, sample_time: float, value, u=None) -> bool:
+        """Feed one sample stamped with its sampling time; False if ignored (old/duplicate/non-finite)."""
+        t = float(sample_time)
+        y = self._vec(value, "value")
+        uu = None if u is None else self._vec(u, "u")
+        if not (math.isfinite(t) and np.isfinite(y).all() and (uu is None or np.isfinite(uu).all())):
+            self._counts["nonfinite"] += 1
+            return False
+        last = self.last_sample_time
+        if last is not None and t <= last:
+            self._counts["duplicates" if t == last else "out_of_order"] += 1
+            return False
+        if last is None:
+            self._first(t, y, uu)
+        else:
+            self._update(t - last, y, uu)
+        self.last_sample_time = t
+        self._last_u = uu
+        self._counts["observed"] += 1
+        return True
+
+    def predict(self, time: float, u=None) -> np.ndarray:
+        """Estimate of the true value at `time` (NaN before the first sample); state untouched."""
+        if self.last_sample_time is None:
+            return np.full(self.dim, np.nan)
+        uu = self._last_u if u is None else self._vec(u, "u")
+        return self._predict(max(float(time) - self.last_sample_time, 0.0), uu)
+
+    def diagnostics(self) -> dict:
+        d = dict(self._counts)
+        d.update(n_particles=0, ess=float("nan"), resamples=0)
+        d.update(self._diag())
+        return d
+
+    # subclass hooks
+    def _reset_state(self): ...
+    def _first(self, t, y, u): raise NotImplementedError
+    def _update(self, dt, y, u): raise NotImplementedError
+    def _predict(self, tau, u): raise NotImplementedError
+    def _diag(self) -> dict: return {}
+
+
+class HoldLast(Predictor):
+    """No prediction: the newest sample by sample time (the baseline every figure shows)."""
+
+    kind = "hold"
+
+    def __init__(self, dim=1, **_ignored):
+        super().__init__(dim)
+
+    def _reset_state(self):
+        self._y = None
+
+    def _first(self, t, y, u):
+        self._y = y.copy()
+
+    def _update(self, dt, y, u):
+        self._y = y.copy()
+
+    def _predict(self, tau, u):
+        return self._y.copy()

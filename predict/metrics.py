@@ -1,0 +1,29 @@
+"""Prediction error metrics: MSE (unit^2), RMSE, MAE; rows are samples, dim>1 uses the row's Euclidean norm."""
+from __future__ import annotations
+
+import numpy as np
+
+
+def errors(pred, truth) -> dict:
+    """{'mse', 'rmse', 'mae', 'n'} over rows whose prediction and truth are finite."""
+    p, t = np.asarray(pred, dtype=float), np.asarray(truth, dtype=float)
+    if p.shape != t.shape:
+        raise ValueError(f"pred shape {p.shape} != truth shape {t.shape}")
+    e = (p - t).reshape(p.shape[0], -1) if p.ndim else (p - t).reshape(1, 1)
+    e = np.linalg.norm(e, axis=1)
+    e = e[np.isfinite(e)]
+    if e.size == 0:
+        return {"mse": float("nan"), "rmse": float("nan"), "mae": float("nan"), "n": 0}
+    mse = float(np.mean(e ** 2))
+    return {"mse": mse, "rmse": mse ** 0.5, "mae": float(np.mean(e)), "n": int(e.size)}
+
+
+def window(times, pred, truth, start=None, stop=None) -> dict:
+    """errors() over rows with start <= time < stop (None = open end), e.g. the paper's 3.0-3.5 s."""
+    t = np.asarray(times, dtype=float)
+    sel = np.ones(t.shape, dtype=bool)
+    if start is not None:
+        sel &= t >= start
+    if stop is not None:
+        sel &= t < stop
+    return errors(np.asarray(pred)[sel], np.asarray(truth)[sel])

@@ -1,0 +1,361 @@
+"""Noise laws and state-space models shared by the PF, KF, EKF (equations: docs/predict.md).
+
+Every built-in model is factorised per axis: a state array has shape
+(..., A, k) with A = dim independent axes of k state components each, and the
+true signal of an axis is one scalar.  Because prior, transition and likelihood
+all factorise, a filter can weight and resample each axis on its own (exact, and
+it avoids the curse of dimensionality of a joint 12-parameter particle cloud).
+
+Transitions are defined for any dt >= 0 in closed form (CV matrix exponential,
+Gaussian/Gamma Levy increments, flip probabilities), so n-step prediction over a
+delay costs the same as one step.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.special import gammaln
+
+__all__ = ["GaussianNoise", "GammaNoise", "Model", "MotionModel", "ForceModel", "ContactModel",
+           "make_model", "MODELS"]
+
+
+# --------------------------------------------------------------------------- noise laws
+@dataclass(frozen=True)
+class GaussianNoise:
+    """Zero-mean Gaussian N(0, sigma^2)."""
+
+    sigma: float
+
+    def __post_init__(self):
+        if not (self.sigma > 0 and math.isfinite(self.sigma)):
+            raise ValueError(f"GaussianNoise sigma must be > 0 and finite, got {self.sigma}")
+
+    @property
+    def mean(self) -> float:
+        return 0.0
+
+    @property
+    def var(self) -> float:
+        return self.sigma ** 2
+
+    def sample(self, rng: np.random.Generator, size=None):
+        return self.sigma * rng.standard_normal(size)
+
+    def sample_sum(self, rng: np.random.Generator, n: float, size=None):
+        """Sum of n i.i.d. draws (n may be fractional: Brownian increment)."""
+        return (self.sigma * math.sqrt(max(n, 0.0))) * rng.standard_normal(size)
+
+    def logpdf(self, x):
+        return -0.5 * (np.asarray(x) / self.sigma) ** 2 - math.log(self.sigma * math.sqrt(2 * math.pi))
+
+
+@dataclass(frozen=True)
+class GammaNoise:
+    """Gamma(shape alpha, scale theta) noise; density x^(a-1) e^(-x/theta) / (Gamma(a) theta^a).
+
+    centred=True (default) subtracts the mean alpha*theta so the noise is zero-mean
+    but still right-skewed; centred=False is the paper's literal one-sided law (x >= 0).
+    The paper's beta is ambiguous (rate in its formula, scale in its text): here
+    it is only ever `scale`; see docs/predict.md for the per-stream SI defaults.
+    """
+
+    shape: float
+    scale: float
+    centred: bool = True
+
+    def __post_init__(self):
+        for name in ("shape", "scale"):
+            v = getattr(self, name)
+            if not (v > 0 and math.isfinite(v)):
+                raise ValueError(f"GammaNoise {name} must be > 0 and finite, got {v}")
+
+    @property
+    def offset(self) -> float:
+        return self.shape * self.scale if self.centred else 0.0
+
+    @property
+    def mean(self) -> float:
+        return 0.0 if self.centred else self.shape * self.scale
+
+    @property
+    def var(self) -> float:
+        return self.shape * self.scale ** 2
+
+    def sample(self, rng: np.random.Generator, size=None):
+        return rng.gamma(self.shape, self.scale, size) - self.offset
+
+    def sample_sum(self, rng: np.random.Generator, n: float, size=None):
+        """Sum of n i.i.d. draws in one draw: Gamma(n*shape, scale) (Gamma process for fractional n)."""
+        if n <= 0:
+            return np.zeros(size)
+        return rng.gamma(n * self.shape, self.scale, size) - n * self.offset
+
+    def logpdf(self, x):
+        z = np.asarray(x, dtype=float) + self.offset
+        a, th = self.shape, self.scale
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lp = (a - 1) * np.log(np.where(z > 0, z, 1.0)) - z / th - a * math.log(th) - gammaln(a)
+        return np.where(z > 0, lp, -np.inf)
+
+
+def _noise(law, default_sigma: float):
+    return GaussianNoise(default_sigma) if law is None else law
+
+
+# --------------------------------------------------------------------------- model protocol
+class Model:
+    """Per-axis state-space model; see the module docstring for array shapes.
+
+    Subclasses implement: init, prior, sample, mean, output, jac_f, cov_q, jac_h.
+    loglik and the noise bookkeeping are shared.
+    """
+
+    name = "model"
+    k = 1
+    linear = False
+    needs_input = False
+    state_names: tuple[str, ...] = ()
+
+    def __init__(self, dim: int, obs_noise):
+        if int(dim) != dim or dim < 1:
+            raise ValueError(f"dim must be a positive integer, got {dim!r}")
+        self.dim = int(dim)
+        self.obs_noise = obs_noise
+
+    def loglik(self, X, y, u=None):
+        """log p(y | x) per particle and axis, shape (N, A)."""
+        return self.obs_noise.logpdf(y - self.output(X, u))
+
+    @property
+    def obs_mean(self) -> float:
+        return self.obs_noise.mean
+
+    @property
+    def obs_var(self) -> float:
+        return self.obs_noise.var
+
+    def linear_surrogate(self) -> "Model":
+        """The linear model a plain KF runs on for this stream."""
+        if self.linear:
+            return self
+        raise ValueError(f"model {self.name!r} has no linear surrogate for a Kalman filter; use 'pf'")
+
+
+# --------------------------------------------------------------------------- constant velocity
+class MotionModel(Model):
+    """Constant velocity per axis: state (p, v), white-acceleration noise q, optional Levy noise on p.
+
+    p' = p + v dt + w_p (+ n-step sum of `state_noise`, n = dt/step), v' = v + w_v,
+    cov(w) = q [[dt^3/3, dt^2/2], [dt^2/2, dt]]; y = p + obs noise.
+    """
+
+    name = "motion"
+    k = 2
+    linear = True
+    state_names = ("position", "velocity")
+
+    def __init__(self, dim=1, q=1.0, sigma=5e-4, obs_noise=None, state_noise=None, step=0.02,
+                 v0=0.1, bin_size=(1e-3, 1e-2)):
+        super().__init__(dim, _noise(obs_noise, sigma))
+        if not (q > 0 and step > 0 and v0 > 0):
+            raise ValueError(f"q, step and v0 must be > 0 (got q={q}, step={step}, v0={v0})")
+        self.q, self.step, self.v0 = float(q), float(step), float(v0)
+        self.state_noise = state_noise
+        self.bin_size = np.asarray(bin_size, dtype=float)
+        self._cache_dt = None
+
+    def _mats(self, dt):
+        """(F, Q, L): transition, process covariance, Cholesky factor, cached for repeated dt."""
+        if dt != self._cache_dt:
+            F = np.array([[1.0, dt], [0.0, 1.0]])
+            q = self.q
+            Q = q * np.array([[dt ** 3 / 3, dt ** 2 / 2], [dt ** 2 / 2, dt]])
+            # Cholesky of the CV block in closed form (Q is singular at dt = 0).
+            l00 = math.sqrt(q * dt ** 3 / 3) if dt > 0 else 0.0
+            l10 = (q * dt ** 2 / 2) / l00 if l00 > 0 else 0.0
+            l11 = math.sqrt(max(q * dt - l10 * l10, 0.0))
+            if self.state_noise is not None:
+                Q = Q.copy()
+                Q[0, 0] += (dt / self.step) * self.state_noise.var
+            self._cache_dt, self._cache = dt, (F, Q, (l00, l10, l11))
+        return self._cache
+
+    def _levy_mean(self, dt):
+        return 0.0 if self.state_noise is None else (dt / self.step) * self.state_noise.mean
+
+    def init(self, rng, n, y, u=None):
+        X = np.empty((n, self.dim, 2))
+        X[:, :, 0] = self._signal_init(y) + math.sqrt(self.obs_var) * rng.standard_normal((n, self.dim))
+        X[:, :, 1] = self.v0 * rng.standard_normal((n, self.dim))
+        return X
+
+    def _signal_init(self, y):
+        return y - self.obs_mean
+
+    def prior(self, y, u=None):
+        x = np.zeros((self.dim, 2))
+        x[:, 0] = self._signal_init(y)
+        P = np.zeros((self.dim, 2, 2))
+        P[:, 0, 0] = self.obs_var
+        P[:, 1, 1] = self.v0 ** 2
+        return x, P
+
+    def sample(self, rng, X, dt, u=None):
+        _, _, (l00, l10, l11) = self._mats(dt)
+        z = rng.standard_normal((2,) + X.shape[:-1])
+        out = np.empty_like(X)
+        out[..., 0] = X[..., 0] + dt * X[..., 1] + l00 * z[0]
+        out[..., 1] = X[..., 1] + l10 * z[0] + l11 * z[1]
+        if self.state_noise is not None:
+            out[..., 0] += self.state_noise.sample_sum(rng, dt / self.step, X.shape[:-1])
+        return out
+
+    def mean(self, X, dt, u=None):
+        out = X.copy()
+        out[..., 0] += dt * X[..., 1] + self._levy_mean(dt)
+        return out
+
+    def output(self, X, u=None):
+        return X[..., 0]
+
+    def jac_f(self, x, dt, u=None):
+        return np.broadcast_to(self._mats(dt)[0], x.shape[:-1] + (2, 2))
+
+    def cov_q(self, x, dt):
+        return np.broadcast_to(self._mats(dt)[1], x.shape[:-1] + (2, 2))
+
+    def jac_h(self, x, u=None):
+        H = np.zeros(x.shape)
+        H[..., 0] = 1.0
+        return H
+
+
+# --------------------------------------------------------------------------- one-sided force
+class ForceModel(MotionModel):
+    """Signal-only contact force: CV dynamics on a latent unclipped force s, a hinge output.
+
+    y = side * eps * softplus(s / eps) + noise   (side = +1 or -1: one-sided, f = 0 out
+    of contact, onset/release where s crosses 0);  side = 0: y = s (a two-sided axis,
+    e.g. friction).  side is a scalar or one value per axis.
+    """
+
+    name = "force"
+    linear = False
+    state_names = ("latent_force", "latent_rate")
+
+    def __init__(self, dim=1, q=1e4, sigma=0.5, obs_noise=None, state_noise=None, step=1e-3,
+                 v0=10.0, side=1, eps=0.05, bin_size=(0.05, 1.0)):
+        super().__init__(dim, q=q, sigma=sigma, obs_noise=obs_noise, state_noise=state_noise,
+                         step=step, v0=v0, bin_size=bin_size)
+        side = np.broadcast_to(np.asarray(side, dtype=float), (self.dim,)).copy()
+        if not np.all(np.isin(side, (-1.0, 0.0, 1.0))):
+            raise ValueError(f"force model side must be -1, 0 or +1 per axis, got {side}")
+        if not eps > 0:
+            raise ValueError(f"eps must be > 0, got {eps}")
+        self.side, self.eps = side, float(eps)
+        self._hinge = side != 0
+        self._sgn = np.where(self._hinge, side, 1.0)
+
+    def _signal_init(self, y):
+        return self._sgn * (np.asarray(y, dtype=float) - self.obs_mean)
+
+    def output(self, X, u=None):
+        s = X[..., 0]
+        soft = self.eps * np.logaddexp(0.0, s / self.eps)
+        return self._sgn * np.where(self._hinge, soft, s)
+
+    def jac_h(self, x, u=None):
+        s = x[..., 0]
+        H = np.zeros(x.shape)
+        sig = 0.5 * (1.0 + np.tanh(0.5 * s / self.eps))       # d softplus = logistic, overflow-free
+        H[..., 0] = self._sgn * np.where(self._hinge, sig, 1.0)
+        return H
+
+    def linear_surrogate(self):
+        return MotionModel(self.dim, q=self.q, obs_noise=self.obs_noise, state_noise=self.state_noise,
+                           step=self.step, v0=self.v0, bin_size=self.bin_size)
+
+
+# --------------------------------------------------------------------------- input-aware contact
+class ContactModel(Model):
+    """Input-aware environment model: force = function of the receiver's own position u.
+
+    Per axis, state (side, c, log k, b): side in {-1, 0, +1} (obstacle on the +/- side of
+    the plane u = c, or no contact on this axis), c contact location (m), k stiffness (N/m),
+    b slowly varying offset (N).  f(u) = b - side * k * eps * softplus(side (u - c) / eps).
+    Parameters diffuse as Gaussian random walks (q_c, q_logk, q_b per second); side is
+    redrawn uniformly at rate `flip_rate`.  The PF learns them from (u at sample time,
+    delayed force) pairs and predicts the force for the current u.
+    """
+
+    name = "contact"
+    k = 4
+    needs_input = True
+    state_names = ("side", "location", "log_stiffness", "offset")
+
+    def __init__(self, dim=1, sigma=0.5, obs_noise=None, q_c=1e-6, q_logk=0.01, q_b=0.01,
+                 flip_rate=0.5, c_range=0.05, k_min=100.0, k_max=1e4, b0=0.2, eps=2e-4,
+                 bin_size=(1.0, 1e-3, 0.1, 0.05)):
+        super().__init__(dim, _noise(obs_noise, sigma))
+        if not (0 < k_min < k_max):
+            raise ValueError(f"need 0 < k_min < k_max, got {k_min}, {k_max}")
+        self.q = np.array([q_c, q_logk, q_b], dtype=float)
+        if np.any(self.q < 0):
+            raise ValueError("q_c, q_logk, q_b must be >= 0")
+        self.flip_rate, self.c_range, self.b0, self.eps = float(flip_rate), float(c_range), float(b0), float(eps)
+        self.logk_range = (math.log(k_min), math.log(k_max))
+        self.bin_size = np.asarray(bin_size, dtype=float)
+
+    def init(self, rng, n, y, u=None):
+        u = self._u(u)
+        X = np.empty((n, self.dim, 4))
+        X[..., 0] = rng.integers(-1, 2, (n, self.dim))
+        X[..., 1] = u + rng.uniform(-self.c_range, self.c_range, (n, self.dim))
+        X[..., 2] = rng.uniform(*self.logk_range, (n, self.dim))
+        X[..., 3] = self.b0 * rng.standard_normal((n, self.dim))
+        return X
+
+    def _u(self, u):
+        if u is None:
+            raise ValueError("model 'contact' needs u (the receiver's own position, one value per axis)")
+        return u
+
+    def sample(self, rng, X, dt, u=None):
+        out = X.copy()
+        shape = X.shape[:-1]
+        out[..., 1:] += np.sqrt(self.q * dt) * rng.standard_normal(shape + (3,))
+        if self.flip_rate > 0:
+            p = -math.expm1(-self.flip_rate * dt)
+            flip = rng.random(shape) < p
+            if flip.any():
+                out[..., 0][flip] = rng.integers(-1, 2, int(flip.sum()))
+        return out
+
+    def mean(self, X, dt, u=None):
+        return X                     # random walks: the mean parameter stays where it is
+
+    def output(self, X, u=None):
+        u = self._u(u)
+        side = X[..., 0]
+        pen = side * (u - X[..., 1]) / self.eps
+        return X[..., 3] - side * np.exp(X[..., 2]) * self.eps * np.logaddexp(0.0, pen)
+
+
+MODELS = {"motion": MotionModel, "force": ForceModel, "contact": ContactModel}
+
+
+def make_model(model, dim=1, **params) -> Model:
+    """A model by name with its parameters, or pass a Model object through."""
+    if isinstance(model, Model):
+        if params:
+            raise ValueError(f"model parameters {sorted(params)} given with a Model object; set them on the object")
+        return model
+    if model not in MODELS:
+        raise ValueError(f"unknown model {model!r}; choose one of {sorted(MODELS)} or pass a Model object")
+    try:
+        return MODELS[model](dim=dim, **params)
+    except TypeError as e:
+        raise ValueError(f"bad parameter for model {model!r}: {e}") from None

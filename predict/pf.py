@@ -1,0 +1,135 @@
+"""Bootstrap (SIR) particle filter with log weights, ESS-triggered resampling and KLD-adaptive N."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.stats import norm
+
+from .base import Predictor
+from .models import Model
+from .resample import RESAMPLERS, iid, kld_bound
+
+
+class ParticleFilter(Predictor):
+    """Paper's prediction-based PF: importance density = prior, Gaussian (or model) likelihood.
+
+    Weights are kept per axis in the log domain (a 60-sigma outlier cannot make NaN).
+    Resampling runs only on axes whose ESS < ess_threshold * N.  The estimate is the
+    weighted posterior mean of the model output after the closed-form mean transition
+    to `time`, so predict() costs the same for any delay and draws no random numbers.
+    particles="kld": the count adapts at each resampling (Fox 2003) within
+    [kld_min, kld_max] for KL error kld_epsilon with probability 1 - kld_delta.
+    """
+
+    kind = "pf"
+
+    def __init__(self, model: Model, particles=200, seed=0, resampler="systematic", ess_threshold=0.5,
+                 kld_min=50, kld_max=5000, kld_epsilon=0.05, kld_delta=0.01):
+        self.model = model
+        self.adaptive = particles == "kld"
+        if self.adaptive:
+            if not (1 <= kld_min <= kld_max):
+                raise ValueError(f"need 1 <= kld_min <= kld_max, got {kld_min}, {kld_max}")
+            if not (0 < kld_epsilon and 0 < kld_delta < 1):
+                raise ValueError("kld_epsilon must be > 0 and 0 < kld_delta < 1")
+            self.n0 = int(kld_max)
+        else:
+            if isinstance(particles, str) or int(particles) != particles or particles < 1:
+                raise ValueError(f"particles must be a positive integer or 'kld', got {particles!r}")
+            self.n0 = int(particles)
+        if resampler not in RESAMPLERS:
+            raise ValueError(f"unknown resampler {resampler!r}; choose one of {sorted(RESAMPLERS)}")
+        if not 0 <= ess_threshold <= 1:
+            raise ValueError(f"ess_threshold is a fraction of N in [0, 1], got {ess_threshold}")
+        self.resampler_name, self._resample = resampler, RESAMPLERS[resampler]
+        self.ess_threshold = float(ess_threshold)
+        self.kld = (int(kld_min), int(kld_max), float(kld_epsilon), float(norm.ppf(1 - kld_delta)))
+        self.seed = seed
+        super().__init__(model.dim)
+
+    def _reset_state(self):
+        self.rng = np.random.default_rng(self.seed)
+        self.X = None
+        self.logw = self.w = None
+        self.ess = np.full(self.dim, float(self.n0))
+        self.resamples = 0
+        self.reinits = 0
+
+    @property
+    def n(self) -> int:
+        return self.n0 if self.X is None else self.X.shape[0]
+
+    def _first(self, t, y, u):
+        self.X = self.model.init(self.rng, self.n0, y, u)
+        self._set_uniform()
+
+    def _set_uniform(self):
+        n = self.X.shape[0]
+        self.logw = np.full((n, self.dim), -math.log(n))
+        self.w = np.full((n, self.dim), 1.0 / n)
+        self.ess = np.full(self.dim, float(n))
+
+    def _update(self, dt, y, u):
+        X = self.model.sample(self.rng, self.X, dt, u)
+        lw = self.logw + self.model.loglik(X, y, u)
+        m = lw.max(axis=0)
+        if not np.all(np.isfinite(m)):          # no particle can explain y: start again from it
+            self.reinits += 1
+            self.X = self.model.init(self.rng, self.X.shape[0], y, u)
+            self._set_uniform()
+            return
+        w = np.exp(lw - m)
+        s = w.sum(axis=0)
+        w /= s
+        self.X, self.w = X, w
+        self.logw = lw - (m + np.log(s))
+        self.ess = 1.0 / np.einsum("ij,ij->j", w, w)
+        low = self.ess < self.ess_threshold * X.shape[0]
+        if low.any():
+            self._resample_axes(low)
+
+    def _resample_axes(self, low):
+        self.resamples += 1
+        if self.adaptive:
+            self._kld_resample()
+            return
+        cols = np.flatnonzero(low)
+        idx = self._resample(self.rng, self.w[:, cols])
+        self.X[:, cols] = np.take_along_axis(self.X[:, cols], idx[..., None], axis=0)
+        n = self.X.shape[0]
+        self.logw[:, cols] = -math.log(n)
+        self.w[:, cols] = 1.0 / n
+        self.ess[cols] = n
+
+    def _kld_resample(self):
+        """Draw kld_max i.i.d. candidates per axis; keep the shortest prefix that meets Fox's bound."""
+        nmin, nmax, eps, z = self.kld
+        idx = iid(self.rng, self.w, nmax)
+        need = nmin
+        for a in range(self.dim):
+            bins = np.floor(self.X[idx[:, a], a, :] / self.model.bin_size).astype(np.int64)
+            key = bins @ (np.array([1, 1_000_003, 998_244_353, 1_000_000_007], dtype=np.int64)[: bins.shape[1]])
+            first = np.zeros(nmax, dtype=np.int64)
+            first[np.unique(key, return_index=True)[1]] = 1
+            k = np.cumsum(first)
+            ok = np.flatnonzero(np.arange(1, nmax + 1) >= kld_bound(k, eps, z))
+            need = max(need, int(ok[0]) + 1 if ok.size else nmax)
+        need = min(need, nmax)
+        self.X = np.stack([self.X[idx[:need, a], a, :] for a in range(self.dim)], axis=1)
+        self._set_uniform()
+
+    def _predict(self, tau, u):
+        out = self.model.output(self.model.mean(self.X, tau, u), u)
+        return np.einsum("ij,ij->j", self.w, out)
+
+    def particles_at(self, time, u=None):
+        """(X, w) propagated by sampling to `time` (for plots/intervals); uses a copy of the RNG."""
+        tau = max(float(time) - self.last_sample_time, 0.0)
+        rng = np.random.Generator(type(self.rng.bit_generator)())
+        rng.bit_generator.state = self.rng.bit_generator.state
+        return self.model.sample(rng, self.X, tau, u), self.w.copy()
+
+    def _diag(self):
+        return {"n_particles": self.n, "ess": float(self.ess.min()), "ess_axes": self.ess.tolist(),
+                "resamples": self.resamples, "reinits": self.reinits}
