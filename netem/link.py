@@ -1,0 +1,332 @@
+"""The UDP endpoint master and slave use: sequence numbers, time stamps, NTP-style
+clock-offset/RTT estimation from echo fields, replay window, session pairing and
+optional authentication (see docs/link.md for the exact rules).
+
+Thin shell over :mod:`netem.codec`: the only side effects are ``sock.sendto`` /
+``sock.recvfrom`` and calls of the injected ``clock_ns``. ``receive()`` never raises
+on a bad datagram: it drops it and counts it in ``rejected[cause]``.
+"""
+from __future__ import annotations
+
+import collections
+import logging
+import secrets
+import socket
+import time
+from typing import Callable
+
+import numpy as np
+
+from .codec import (CAUSES, MAX_DATAGRAM, DecodeError, Decoder, Kind, Message, Tagger,
+                    encode, decode)
+
+__all__ = ["Link", "Message", "Kind", "encode", "decode", "Decoder", "DecodeError", "LINK_CAUSES",
+           "new_session_id"]
+
+log = logging.getLogger(__name__)
+
+#: causes added by the link on top of the codec's CAUSES
+LINK_CAUSES = ("reflected", "stranger", "session", "replay", "duplicate", "internal")
+
+_EMPTY = np.zeros(0)
+
+
+def new_session_id() -> int:
+    """A random non-zero 64-bit session id (one per process start)."""
+    while True:
+        s = secrets.randbits(64)
+        if s:
+            return s
+
+
+def _resolve(sock: socket.socket, peer) -> tuple:
+    host, port = peer
+    try:
+        infos = socket.getaddrinfo(host, int(port), sock.family, socket.SOCK_DGRAM)
+    except (socket.gaierror, ValueError, OverflowError) as e:
+        raise ValueError(f"cannot resolve peer {host!r}:{port!r} ({e}); give HOST:PORT like 127.0.0.1:9000") from None
+    return tuple(infos[0][4][:2])
+
+
+class Link:
+    """One side of a master/slave link over a UDP socket.
+
+    sock: a bound UDP socket (made non-blocking here).
+    peer: (host, port) to send to; None = reply to the address of the last accepted
+        datagram (the slave binds and learns its master).
+    key: shared secret bytes (>= 16; ``netem.keys.load_key``) or None. With a key every
+        datagram is tagged and untagged/wrongly tagged ones are rejected.
+    clock_ns: local clock, integer ns (injectable: tests fake offsets and silences).
+    session: our session id (default: random per Link).
+    window: replay window in sequence numbers.
+    repair_after_s: silence of the paired peer after which a new session is accepted.
+    sync_window: number of echo samples the RTT min-filter looks at.
+    max_batch: most datagrams one ``receive()`` reads (bounds the call under flood).
+    """
+
+    def __init__(self, sock: socket.socket, peer=None, key: bytes | None = None,
+                 clock_ns: Callable[[], int] = time.monotonic_ns, session: int | None = None, *,
+                 window: int = 1024, repair_after_s: float = 0.5, sync_window: int = 128,
+                 max_batch: int = 4096):
+        if window < 1:
+            raise ValueError(f"window={window}: the replay window must be >= 1 sequence number")
+        if sync_window < 1:
+            raise ValueError(f"sync_window={sync_window}: must be >= 1 sample")
+        sock.setblocking(False)
+        self.sock = sock
+        self._tagger = Tagger(key) if key is not None else None
+        self._decoder = Decoder(self._tagger)
+        self.keyed = self._tagger is not None
+        self._clock = clock_ns
+        self.session = int(session) if session is not None else new_session_id()
+        self._peer_fixed = _resolve(sock, peer) if peer is not None else None
+        self._window = int(window)
+        self._repair_after_ns = int(repair_after_s * 1e9)
+        self._max_batch = int(max_batch)
+        self._sync_window = int(sync_window)
+
+        # our sending side
+        self._seq = 0
+        self._first_send_ns: int | None = None
+        self.sent = 0
+        self.unsent = 0          # send() with no peer known yet
+        self.send_errors = 0     # OSError / full socket buffer on sendto
+        # receiving side
+        self.received = 0
+        self.accepted = 0
+        self.out_of_order = 0
+        self.socket_errors = 0   # OSError from recvfrom (e.g. ICMP port unreachable)
+        self.peer_restarts = 0
+        self.rejected: dict[str, int] = {c: 0 for c in CAUSES + LINK_CAUSES}
+        self.peer_session: int | None = None
+        self.peer_addr: tuple | None = None
+        self.last_receive_ns: int | None = None
+        self._peer_bye = False
+        self._retired: collections.deque = collections.deque(maxlen=64)
+        self._strangers_logged: set = set()
+        self._lost_closed = 0
+        self._reset_session_state()
+
+    # ------------------------------------------------------------------ state
+    def _reset_session_state(self):
+        self._ring = [-1] * self._window
+        self._hi = None
+        self._lo = None
+        self._n_session = 0
+        self._echo_send: int | None = None
+        self._echo_recv = 0
+        self._sync: collections.deque = collections.deque(maxlen=self._sync_window)
+        self._best: tuple | None = None
+        self.offset_ns = 0
+        self.rtt_ns = 0
+        self.sync_samples = 0
+
+    @property
+    def lost(self) -> int:
+        """Estimated datagrams lost: sequence gaps not (yet) filled, summed over peer sessions."""
+        cur = (self._hi - self._lo + 1 - self._n_session) if self._hi is not None else 0
+        return self._lost_closed + cur
+
+    @property
+    def synced(self) -> bool:
+        """True once at least one echo sample gave an offset/RTT estimate."""
+        return self._best is not None
+
+    @property
+    def peer(self) -> tuple | None:
+        """The address send() goes to now."""
+        return self._peer_fixed if self._peer_fixed is not None else self.peer_addr
+
+    def to_local_ns(self, remote_ns: int) -> int:
+        """A time on the peer's clock expressed on ours (offset_ns = remote - local; 0 until synced)."""
+        return int(remote_ns) - self.offset_ns
+
+    def stats(self) -> dict:
+        """Counters for a run summary."""
+        return {"session": f"{self.session:016x}",
+                "peer_session": None if self.peer_session is None else f"{self.peer_session:016x}",
+                "sent": self.sent, "unsent": self.unsent, "send_errors": self.send_errors,
+                "received": self.received, "accepted": self.accepted, "lost": self.lost,
+                "out_of_order": self.out_of_order, "socket_errors": self.socket_errors,
+                "peer_restarts": self.peer_restarts, "rejected": dict(self.rejected),
+                "offset_ns": self.offset_ns, "rtt_ns": self.rtt_ns, "sync_samples": self.sync_samples,
+                "keyed": self.keyed}
+
+    # ------------------------------------------------------------------ send
+    def send(self, kind: Kind, values=_EMPTY, sample_time_ns: int | None = None, truth=None) -> bool:
+        """Stamp seq, send time and echo fields, encode and send to the peer.
+
+        Returns False (and counts ``unsent`` or ``send_errors``) when there is no peer
+        yet or the socket refuses; raises ValueError for values the codec cannot carry
+        (NaN/inf, too many, truth length mismatch) — clamp before sending."""
+        addr = self._peer_fixed if self._peer_fixed is not None else self.peer_addr
+        if addr is None:
+            self.unsent += 1
+            return False
+        now = self._clock()
+        if sample_time_ns is None:
+            sample_time_ns = now
+        if self._echo_send is not None:
+            echo_send, hold = self._echo_send, now - self._echo_recv
+        else:
+            echo_send, hold = None, 0
+        seq = self._seq + 1
+        data = encode(Message(kind, self.session, seq, int(sample_time_ns), now, values, truth,
+                              echo_send, hold), self._tagger)
+        self._seq = seq
+        if self._first_send_ns is None:
+            self._first_send_ns = now
+        try:
+            self.sock.sendto(data, addr)
+        except OSError as e:   # BlockingIOError (buffer full), ECONNREFUSED, ENETUNREACH, ...
+            self.send_errors += 1
+            if self.send_errors == 1 or self.send_errors % 1000 == 0:
+                log.warning("send to %s failed (%s); %d send errors so far", addr, e, self.send_errors)
+            return False
+        self.sent += 1
+        return True
+
+    def hello(self) -> bool:
+        """Announce this session (send at start: the peer then accepts our new session at once)."""
+        return self.send(Kind.HELLO)
+
+    def bye(self) -> bool:
+        """Announce the end of this session (the peer accepts the next session without waiting)."""
+        return self.send(Kind.BYE)
+
+    # ------------------------------------------------------------------ receive
+    def receive(self) -> list[Message]:
+        """Drain the socket (at most ``max_batch`` datagrams): decode, check, return accepted
+        messages in arrival order. Never raises on a bad datagram."""
+        out: list[Message] = []
+        sock, decoder, clock, rejected = self.sock, self._decoder, self._clock, self.rejected
+        bufsize = MAX_DATAGRAM + 1   # a read of MAX_DATAGRAM + 1 bytes means "larger than allowed"
+        for _ in range(self._max_batch):
+            try:
+                data, addr = sock.recvfrom(bufsize)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                self.socket_errors += 1
+                continue
+            now = clock()
+            self.received += 1
+            try:
+                msg = decoder.decode(data)
+            except DecodeError as e:
+                rejected[e.cause] += 1
+                continue
+            except Exception:   # never let a datagram crash the caller's loop
+                rejected["internal"] += 1
+                log.exception("internal error decoding a %d-byte datagram from %s", len(data), addr)
+                continue
+            try:
+                cause = self._admit(msg, addr[:2], now)
+            except Exception:
+                rejected["internal"] += 1
+                log.exception("internal error admitting a datagram from %s", addr)
+                continue
+            if cause is not None:
+                rejected[cause] += 1
+                continue
+            msg.recv_time_ns = now
+            msg.addr = addr
+            out.append(msg)
+        return out
+
+    def _admit(self, msg: Message, addr: tuple, now: int) -> str | None:
+        if msg.session == self.session:
+            return "reflected"           # our own datagram came back (loop or reflection attack)
+        keyed = self.keyed
+        if not keyed and self._peer_fixed is not None and addr != self._peer_fixed:
+            return self._stranger(addr, msg)
+        if self.peer_session is None:
+            if msg.session in self._retired:
+                return "replay"
+            self._pair(msg, addr, now, restart=False)
+        elif msg.session != self.peer_session:
+            if msg.session in self._retired:
+                return "replay"          # an old session's datagram (a replay, or very late)
+            same_addr = addr == self.peer_addr
+            silent = self.last_receive_ns is None or now - self.last_receive_ns > self._repair_after_ns
+            hello = msg.kind == Kind.HELLO and (keyed or same_addr)
+            if not (silent or self._peer_bye or hello):
+                return "session" if (keyed or same_addr) else self._stranger(addr, msg)
+            self._pair(msg, addr, now, restart=True)
+        elif not keyed and addr != self.peer_addr:
+            return self._stranger(addr, msg)
+
+        # replay window (per peer session)
+        seq, w, ring = msg.seq, self._window, self._ring
+        hi = self._hi
+        if hi is None or seq > hi:
+            self._hi = seq
+            if self._lo is None:
+                self._lo = seq
+        elif seq <= hi - w:
+            return "replay"
+        elif ring[seq % w] == seq:
+            return "duplicate"
+        else:
+            self.out_of_order += 1
+            if seq < self._lo:
+                self._lo = seq
+        ring[seq % w] = seq
+        self._n_session += 1
+        self.accepted += 1
+        self.last_receive_ns = now
+        if keyed or self._peer_fixed is None:
+            self.peer_addr = addr        # with a key, authenticated peers may roam (NAT rebinding)
+        if msg.kind == Kind.BYE:
+            self._peer_bye = True
+        self._echo_send, self._echo_recv = msg.send_time_ns, now
+        if msg.echo_send_ns is not None:
+            self._sync_sample(msg.echo_send_ns, msg.echo_hold_ns, msg.send_time_ns, now)
+        return None
+
+    def _stranger(self, addr, msg) -> str:
+        if addr not in self._strangers_logged and len(self._strangers_logged) < 16:
+            self._strangers_logged.add(addr)
+            log.warning("rejecting datagrams from %s (session %016x): paired with %s session %s; "
+                        "no key configured, so only the first peer is accepted (use --key-file on real networks)",
+                        addr, msg.session, self.peer_addr or self._peer_fixed,
+                        "none" if self.peer_session is None else f"{self.peer_session:016x}")
+        return "stranger"
+
+    def _pair(self, msg: Message, addr: tuple, now: int, restart: bool):
+        if restart:
+            self._lost_closed = self.lost
+            self._retired.append(self.peer_session)
+            self.peer_restarts += 1
+            log.warning("peer restarted: session %016x -> %016x from %s (%s); resetting link state",
+                        self.peer_session, msg.session, addr,
+                        "HELLO" if msg.kind == Kind.HELLO else "BYE seen" if self._peer_bye else "after silence")
+        else:
+            log.info("paired with peer session %016x at %s%s", msg.session, addr,
+                     "" if self.keyed else " (no key: datagrams from other senders are rejected as 'stranger')")
+        self._reset_session_state()
+        self.peer_session = msg.session
+        self.peer_addr = addr
+        self._peer_bye = False
+
+    def _sync_sample(self, t1: int, hold: int, t3: int, t4: int):
+        """NTP on-wire estimate from one echo: t1 our send, t2 = t3 - hold their receive,
+        t3 their send, t4 our receive. Keeps the sample of least RTT in the last sync_window."""
+        if self._first_send_ns is None or t1 < self._first_send_ns or t1 > t4 or hold < 0:
+            return                       # not an echo of this session's datagrams
+        rtt = (t4 - t1) - hold
+        if rtt < 0:
+            return
+        offset = ((t3 - hold - t1) + (t3 - t4)) // 2
+        sample = (rtt, offset)
+        dq = self._sync
+        evicted = dq[0] if len(dq) == dq.maxlen else None
+        dq.append(sample)
+        best = self._best
+        if best is None or rtt <= best[0]:
+            best = sample
+        elif evicted == best:
+            best = min(dq)
+        self._best = best
+        self.rtt_ns, self.offset_ns = best
+        self.sync_samples += 1
