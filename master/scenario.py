@@ -217,10 +217,17 @@ class _Reader:
             raise self.fail(k, f"must be a table, got {type(v).__name__}")
         return _Reader(self.file, v, f"{self.key(k)}.")
 
+    def expect(self, *keys: str) -> None:
+        """Report unknown keys first (a typo is likelier than a missing key)."""
+        self._unknown(set(keys))
+
     def finish(self) -> None:
-        unknown = sorted(set(self.table) - self.used)
+        self._unknown(self.used)
+
+    def _unknown(self, allowed_keys: set[str]) -> None:
+        unknown = sorted(set(self.table) - allowed_keys)
         if unknown:
-            allowed = ", ".join(sorted(self.used))
+            allowed = ", ".join(sorted(allowed_keys))
             raise ValueError(
                 f"{self.file}: unknown key '{self.key(unknown[0])}'"
                 + (f" (and {len(unknown) - 1} more)" if len(unknown) > 1 else "")
@@ -276,6 +283,7 @@ def _parse_waypoints(r: _Reader) -> tuple[Waypoint, ...]:
         if not isinstance(item, dict):
             raise r.fail(k, "must be a table {pos = [x, y, z, roll], move = s, hold = s}")
         w = _Reader(r.file, item, f"{r.key(k)}.")
+        w.expect("pos", "move", "hold")
         if "pos" not in item or "move" not in item:
             raise w.fail("pos" if "pos" not in item else "move", "is required")
         pos = _check_pose(w, "pos", w.raw("pos", None))
@@ -319,6 +327,7 @@ def _parse_hand(r: _Reader) -> HandSpec:
 
 
 def _parse_operator(r: _Reader, base: Path) -> OperatorSpec:
+    r.expect("start", "initial_hold", "repeat", "trace", "waypoints", "tremor", "hand")
     start = _check_pose(r, "start", r.raw("start", [0.0, 0.0, 0.0, 0.0]))
     initial_hold = r.number("initial_hold", 0.0, lo=0.0, what=" (s)")
     repeat = r.boolean("repeat", False)
@@ -380,6 +389,8 @@ DEFAULT_NOISE = {
 
 def _parse(file: str, data: dict[str, Any], base: Path) -> Scenario:
     top = _Reader(file, data)
+    top.expect("name", "description", "duration", "scene", "network", "seed", "rates",
+               "operator", "map", "noise")
     d = Scenario(name="", path=file)
     name = top.string("name", None)
     if name is None:
