@@ -66,6 +66,9 @@ class HapticDevice:
         self.rate_hz = float(rate_hz)
         self.lo = np.array([-half_range] * 3 + [-math.pi])
         self.hi = np.array([half_range] * 3 + [math.pi])
+        self._res = np.array([self.resolution] * 3 + [self.roll_resolution])
+        self._inv = 1.0 / np.where(self._res > 0, self._res, 1.0)
+        self._all_res = bool((self._res > 0).all())
         self.reset()
 
     def reset(self) -> None:
@@ -79,11 +82,11 @@ class HapticDevice:
     def clamp(self, pos) -> np.ndarray:
         """Clamp a pose (x, y, z, roll) to the workspace. Non-finite -> last good pose."""
         p = np.array(pos, dtype=float).reshape(4)
-        if not np.all(np.isfinite(p)):
+        if not math.isfinite(p.sum()):
             self.counters["nonfinite_position"] += 1
             return self.last_position.copy()
-        c = np.clip(p, self.lo, self.hi)
-        if np.any(c != p):
+        c = np.minimum(np.maximum(p, self.lo), self.hi)
+        if not (c == p).all():
             self.counters["clamped"] += 1
         self.last_position = c
         return c
@@ -91,11 +94,9 @@ class HapticDevice:
     def quantise(self, pos) -> np.ndarray:
         """Round to the encoder resolution (0.023 mm; roll 2 pi / 4096)."""
         p = np.array(pos, dtype=float).reshape(4)
-        res = np.array([self.resolution] * 3 + [self.roll_resolution])
-        out = p.copy()
-        nz = res > 0
-        out[nz] = np.round(p[nz] / res[nz]) * res[nz]
-        return out
+        if self._all_res:
+            return np.rint(p * self._inv) * self._res
+        return np.where(self._res > 0, np.rint(p * self._inv) * self._res, p)
 
     def read(self, pos) -> np.ndarray:
         """What the device's encoders report for a hand pose: clamp, then quantise."""
@@ -118,10 +119,11 @@ class HapticDevice:
         if f.shape != (3,):
             raise ValueError(f"HapticDevice.render: force must have 3 components (N), got {f.shape}")
         self.counters["rendered"] += 1
-        if not np.all(np.isfinite(f)):
+        mag = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
+        if not math.isfinite(mag):
             self.counters["nonfinite_force"] += 1
             f = np.zeros(3)
-        mag = float(np.linalg.norm(f))
+            mag = 0.0
         a = -math.expm1(-dt / self.thermal_tau)
         fc2 = self.continuous_force ** 2
         # largest |F| keeping the heat at or below fc^2 after this tick

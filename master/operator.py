@@ -20,6 +20,7 @@ space ``(x, y, z, roll)`` in m and rad. Models and equations: ``docs/master.md``
 
 from __future__ import annotations
 
+import bisect
 import csv
 import math
 from dataclasses import dataclass
@@ -85,6 +86,21 @@ class MinimumJerkPath:
         self.p0 = np.array(p0s)
         self.p1 = np.array(p1s)
         self.end_time = t
+        self.D = self.p1 - self.p0
+        self._t0_list = self.t0.tolist()
+
+    def _evaluate_scalar(self, t: float):
+        i = bisect.bisect_right(self._t0_list, t) - 1
+        if i < 0:
+            z = np.zeros(4)
+            return self.start.copy(), z, z.copy()
+        T = float(self.T[i])
+        u = min(max((t - self._t0_list[i]) / T, 0.0), 1.0)
+        s = u * u * u * (10.0 + u * (-15.0 + 6.0 * u))
+        ds = 30.0 * u * u * (1.0 - u) ** 2
+        dds = 60.0 * u * (1.0 + u * (-3.0 + 2.0 * u))
+        D = self.D[i]
+        return self.p0[i] + D * s, D * (ds / T), D * (dds / (T * T))
 
     @property
     def arrival_times(self) -> np.ndarray:
@@ -93,6 +109,8 @@ class MinimumJerkPath:
 
     def evaluate(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Position, velocity, acceleration at ``t`` (scalar -> (4,), array -> (n, 4))."""
+        if isinstance(t, (float, int)):
+            return self._evaluate_scalar(float(t))
         ta = np.asarray(t, dtype=float)
         tt = np.atleast_1d(ta)
         # the last segment that has started (before the first: -1 -> hold start)
@@ -141,6 +159,7 @@ class Tremor:
         got = np.sqrt(np.mean(unit ** 2, axis=0))
         self.amp = np.where(got > 0, target / np.where(got > 0, got, 1.0), 0.0)
         self.spec = spec
+        self._w = 2.0 * math.pi * self.freq
 
     def _raw(self, t: np.ndarray, amp: np.ndarray) -> np.ndarray:
         arg = 2.0 * math.pi * self.freq[None, :, :] * t[:, None, None] + self.phase[None]
@@ -148,6 +167,8 @@ class Tremor:
 
     def offset(self, t):
         """Tremor displacement at ``t``: (4,) for a scalar, (n, 4) for an array."""
+        if isinstance(t, (float, int)):
+            return self.amp * np.sin(self._w * t + self.phase).sum(axis=1)
         ta = np.asarray(t, dtype=float)
         out = self._raw(np.atleast_1d(ta), self.amp)
         return out[0] if ta.ndim == 0 else out
