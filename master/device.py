@@ -66,6 +66,7 @@ class HapticDevice:
         self.rate_hz = float(rate_hz)
         self.lo = np.array([-half_range] * 3 + [-math.pi])
         self.hi = np.array([half_range] * 3 + [math.pi])
+        self._lo, self._hi = self.lo.tolist(), self.hi.tolist()
         self._res = np.array([self.resolution] * 3 + [self.roll_resolution])
         self._inv = 1.0 / np.where(self._res > 0, self._res, 1.0)
         self._all_res = bool((self._res > 0).all())
@@ -82,14 +83,16 @@ class HapticDevice:
     def clamp(self, pos) -> np.ndarray:
         """Clamp a pose (x, y, z, roll) to the workspace. Non-finite -> last good pose."""
         p = np.array(pos, dtype=float).reshape(4)
-        if not math.isfinite(p.sum()):
+        x = p.tolist()
+        if not math.isfinite(x[0] + x[1] + x[2] + x[3]):
             self.counters["nonfinite_position"] += 1
             return self.last_position.copy()
-        c = np.minimum(np.maximum(p, self.lo), self.hi)
-        if not (c == p).all():
+        c = [min(max(v, lo), hi) for v, lo, hi in zip(x, self._lo, self._hi)]
+        if c != x:
             self.counters["clamped"] += 1
-        self.last_position = c
-        return c
+            p = np.array(c)
+        self.last_position = p
+        return p.copy()
 
     def quantise(self, pos) -> np.ndarray:
         """Round to the encoder resolution (0.023 mm; roll 2 pi / 4096)."""
