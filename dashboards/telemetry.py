@@ -292,9 +292,12 @@ class Telemetry:
                 self.dropped += 1
                 return
             try:
-                if s.dim != 1 and not hasattr(values, "__len__"):
-                    raise ValueError("scalar for a vector stream")
-                s.v[n] = values
+                if type(values) is float:
+                    if s.dim != 1:
+                        raise ValueError("scalar for a vector stream")
+                    s.v[n, 0] = values
+                else:
+                    s.v[n] = values
                 s.t[n] = t
             except (ValueError, TypeError):
                 s.seq -= 1
@@ -500,3 +503,156 @@ class NullTelemetry:
 
     def __exit__(self, *exc) -> None:
         pass
+
+
+# --------------------------------------------------------- fake telemetry ----
+
+def fake_signals(duration: float = 5.0, seed: int = 0) -> dict[str, dict[str, tuple[np.ndarray, np.ndarray]]]:
+    """Realistic-looking telemetry of one lee2010-like run, in simulated time from 0.
+
+    ``{process: {stream: (t (n,), values (n, dim))}}`` with the names and rates
+    of docs/contracts.md: 1 kHz force (3-D) on master and slave, 50 Hz motion
+    (4-D), per-datagram delays both directions (mean ~63 ms, max ~130 ms, the
+    largest around 3.0-3.5 s), predictors, arm points, loop timing, PF ess/n.
+    Used by the tests, the benches and to look at the blueprint.
+    """
+    rng = np.random.default_rng(seed)
+    tk = np.arange(0.0, duration, 1e-3)            # 1 kHz
+    tm = np.arange(0.0, duration, 0.02)            # 50 Hz
+
+    def delay(t):
+        base = 45 + 20 * np.sin(2 * np.pi * t / 5.0 - 1.2) + 55 * np.exp(-((t - 3.25) / 0.25) ** 2)
+        return np.clip(base + rng.gamma(2.0, 3.0, t.shape) - 6, 20, 132)
+
+    def pose(t):
+        x = 0.28 + 0.035 * (1 - np.cos(2 * np.pi * t / 2.5))
+        y = 0.03 * np.sin(2 * np.pi * t / 5.0)
+        return np.column_stack([x, y, np.full_like(t, 0.05), 0.1 * np.sin(t)])
+
+    def force(t):
+        pen = np.clip(pose(t)[:, 0] - 0.335, 0, None)
+        fx = -400.0 * pen
+        return np.column_stack([fx, 0.2 * fx * np.sin(3 * t), np.zeros_like(t)])
+
+    d_up, d_down = delay(tm), delay(tk)
+    m_true, f_true = pose(tm), force(tk)
+    m_sent = m_true + rng.normal(0, 5e-4, m_true.shape)
+    f_sent = f_true + rng.gamma(2.0, 0.03, f_true.shape) - 0.06
+    lag_f = np.interp(tk, tk, d_down) / 1000.0
+    p_true_k = pose(tk)
+    preds_f = {name: force(tk - lag_f * k) + rng.normal(0, s, f_true.shape)
+               for name, k, s in (("pf", 0.15, 0.05), ("pf_contact", 0.1, 0.04), ("kf", 0.4, 0.08),
+                                  ("ekf", 0.5, 0.1), ("hold", 1.0, 0.0))}
+    preds_m = {name: pose(tk - lag_f * k) + rng.normal(0, s, (tk.size, 4))
+               for name, k, s in (("pf", 0.2, 3e-4), ("kf", 0.4, 4e-4), ("ekf", 0.45, 4e-4), ("hold", 1.0, 0.0))}
+    q1 = np.arctan2(p_true_k[:, 1], p_true_k[:, 0])
+    elbow = np.column_stack([0.2 * np.cos(q1 + 0.6), 0.2 * np.sin(q1 + 0.6), np.full_like(tk, 0.05)])
+    pts = np.column_stack([np.zeros((tk.size, 2)), np.full(tk.size, 0.05), elbow, p_true_k[:, :3]])
+    ess = np.clip(200 * rng.beta(5, 2, tk.size), 1, 200)
+    one = lambda a: np.asarray(a, float).reshape(-1, 1)  # noqa: E731
+    loop_err = lambda: one(rng.gamma(2.0, 5.0, tk.size) - 5)  # noqa: E731
+    m = {
+        "motion/true": (tm, m_true), "motion/sent": (tm, m_sent),
+        "force/received": (tk, f_sent), "force/true": (tk, f_true),
+        **{f"force/pred/{k}": (tk, v) for k, v in preds_f.items()},
+        "force/rendered": (tk, np.clip(preds_f["pf"], -7.9, 7.9)),
+        "device/position": (tk, p_true_k - [0.3, 0, 0.05, 0]),
+        "link/delay_ms": (tk, one(d_down)), "link/rtt_ms": (tm, one(d_up + d_down[::20])),
+        "link/offset_ms": (tm, one(rng.normal(0, 0.05, tm.size))),
+        "loop/period_error_us": (tk, loop_err()),
+        "pf/ess": (tk, one(ess)), "pf/n": (tk, one(np.full(tk.size, 200.0))),
+    }
+    s = {
+        "motion/received": (tm, m_sent), "motion/true": (tm, m_true),
+        **{f"motion/pred/{k}": (tk, v) for k, v in preds_m.items()},
+        "arm/joints": (tk, np.column_stack([q1, np.full_like(q1, -1.2), np.full_like(q1, 0.05), np.zeros_like(q1)])),
+        "arm/points": (tm, pts[::20]),
+        "force/true": (tk, f_true), "force/sent": (tk, f_sent),
+        "link/delay_ms": (tm, one(d_up)), "link/rtt_ms": (tm, one(d_up + d_down[::20])),
+        "link/offset_ms": (tm, one(rng.normal(0, 0.05, tm.size))),
+        "loop/period_error_us": (tk, loop_err()),
+        "pf/ess": (tk, one(ess[::-1])), "pf/n": (tk, one(np.full(tk.size, 200.0))),
+    }
+    fate_down = np.where(rng.random(tk.size) < 0.01, 1.0, 0.0)
+    n = {
+        "delay/up_ms": (tm, one(d_up)), "delay/down_ms": (tk, one(d_down)),
+        "fate/up": (tm, one(np.zeros(tm.size))), "fate/down": (tk, one(fate_down)),
+    }
+    return {"master": m, "slave": s, "netem": n}
+
+
+FAKE_SCENE = {
+    "boxes": [
+        {"name": "wall", "center": [0.345, 0.0, 0.05], "half_size": [0.01, 0.12, 0.05], "color": [200, 80, 80]},
+        {"name": "box", "center": [0.20, 0.20, 0.03], "half_size": [0.03, 0.03, 0.03], "color": [80, 160, 80]},
+        {"name": "table", "center": [0.25, 0.0, -0.005], "half_size": [0.25, 0.3, 0.005], "color": [160, 160, 160]},
+    ],
+    "workspace": {"r_min": 0.05, "r_max": 0.45, "z": 0.0},
+}
+
+
+def publish_fake(run: str, connect: Iterable[str], duration: float = 5.0, seed: int = 0,
+                 realtime: bool = False, t_start: float | None = None, close: bool = True,
+                 **tel_kw: Any) -> dict[str, "Telemetry"]:
+    """Publish ``fake_signals`` from three Telemetry objects (master, slave, netem).
+
+    ``realtime=False`` puts the rows as fast as the buffers allow (pausing
+    a little every 100 ms of simulated time so the flusher keeps up).
+    Returns the Telemetry objects (closed unless ``close=False``).
+    """
+    sig = fake_signals(duration, seed)
+    tels = {p: Telemetry(run, p, connect=list(connect), **tel_kw) for p in sig}
+    for tl in tels.values():
+        tl.wait_connected(5.0)
+    t_start = time.monotonic() if t_start is None else t_start
+    tels["slave"].event("scene", FAKE_SCENE)
+    tels["master"].event("config", {"seed": seed, "duration": duration, "fake": True})
+    # merge all rows of all streams in time order, chunked by 10 ms of simulated time
+    step = 0.010
+    cursors = {(p, s): 0 for p, d in sig.items() for s in d}
+    wall0 = time.monotonic()
+    for k in range(int(np.ceil(duration / step)) + 1):
+        end = (k + 1) * step
+        for (p, s), i in cursors.items():
+            t, v = sig[p][s]
+            j = int(np.searchsorted(t, end))
+            tl = tels[p]
+            for r in range(i, j):
+                tl.put(s, t_start + t[r], v[r])
+            cursors[(p, s)] = j
+        if realtime:
+            lag = wall0 + end - time.monotonic()
+            if lag > 0:
+                time.sleep(lag)
+        elif k % 10 == 9:
+            time.sleep(0.002)
+    tels["master"].event("summary", {"rows": int(sum(sig[p][s][0].size for p, s in cursors))})
+    if close:
+        for tl in tels.values():
+            tl.close()
+    return tels
+
+
+def _bench(argv: list[str] | None = None) -> int:
+    """``python -m dashboards.telemetry`` — cost of put() on the caller's thread."""
+    import argparse
+    ap = argparse.ArgumentParser(prog="python -m dashboards.telemetry")
+    ap.add_argument("--n", type=int, default=200_000)
+    ap.add_argument("--connect", default="tcp/127.0.0.1:1")   # nobody there: measures the hot path only
+    a = ap.parse_args(argv)
+    tel = Telemetry("bench", "bench", connect=[a.connect], capacity=a.n + 1)
+    v3 = np.array([1.0, 2.0, 3.0])
+    for name, val in (("scalar float", 1.5), ("3-D ndarray", v3)):
+        t0 = time.perf_counter()
+        for i in range(a.n):
+            tel.put("x/" + name.split()[0], 0.001 * i, val)
+        dt = time.perf_counter() - t0
+        print(f"put() {name:13s}: {dt / a.n * 1e6:.2f} µs/call ({a.n} calls)")
+    t0 = time.perf_counter()
+    tel.close()
+    print(f"close(): {time.perf_counter() - t0:.3f} s; stats {tel.stats()}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(_bench())

@@ -1,0 +1,62 @@
+"""python -m dashboards {record,snapshot,demo,experiment} ...
+
+``record`` and ``snapshot`` live here; ``demo`` and ``experiment`` dispatch
+lazily to ``dashboards.demo:main(argv)`` and ``dashboards.experiments:main(argv)``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+USAGE = """usage: python -m dashboards <command> [options]
+
+commands:
+  record      subscribe to Zenoh telemetry and write a Rerun .rrd
+  snapshot    render a .rrd to a PNG without a display
+  demo        run netem, slave, master and the recorder on loopback
+  experiment  reproduce the paper's experiments (table2, pf-vs-ekf)
+
+python -m dashboards <command> --help for the options of one command."""
+
+_LAZY = {"demo": "dashboards.demo", "experiment": "dashboards.experiments"}
+
+
+def _lazy(command: str, argv: list[str]) -> int:
+    modname = _LAZY[command]
+    try:
+        mod = importlib.import_module(modname)
+    except ModuleNotFoundError as e:
+        if e.name == modname:
+            print(f"python -m dashboards {command}: {modname} is not available in this checkout "
+                  f"(module {modname} not found)", file=sys.stderr)
+            return 2
+        raise
+    fn = getattr(mod, "main", None)
+    if fn is None:
+        print(f"python -m dashboards {command}: {modname} has no main(argv)", file=sys.stderr)
+        return 2
+    rc = fn(argv)
+    return int(rc or 0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(USAGE)
+        return 0 if argv else 2
+    command, rest = argv[0], argv[1:]
+    if command == "record":
+        from .recorder import main as record_main
+        return record_main(rest)
+    if command == "snapshot":
+        from .snapshot import main as snapshot_main
+        return snapshot_main(rest)
+    if command in _LAZY:
+        return _lazy(command, rest)
+    print(f"python -m dashboards: unknown command {command!r}\n\n{USAGE}", file=sys.stderr)
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,405 @@
+"""Recorder: Zenoh telemetry -> a Rerun .rrd file.
+
+    python -m dashboards record --out FILE.rrd [--run ID] [--listen EP] [--connect EP] [--duration S]
+
+* Subscribes to ``telepredict/<run or *>/**``.  Samples go into a Zenoh
+  FIFO channel (Rust side, no Python callback, so a busy writer never holds
+  the GIL in Zenoh's receive path); the writer thread drains it every
+  ``write_period`` (0.2 s), groups rows per stream and writes one
+  ``send_columns`` per stream per cycle (a send_columns call costs ~250 µs
+  whatever its size here, so batching across flushes is what keeps up).
+* Timeline ``time`` (a *duration*): ``t - t0`` where ``t0`` is the first
+  sample's (or event's) ``t`` seen, unless ``t0`` is given.  Rows older than
+  ``t0`` get negative times.  ``t`` is the publisher's ``time.monotonic()``,
+  shared by all processes on one host.
+* Entities ``/<process>/<stream>``; ``slave/arm/points`` becomes a
+  LineStrips3D arm; events become TextLog rows on ``/<process>/events/<name>``;
+  the ``scene`` event becomes static 3-D boxes/lines under ``/world``.
+* ``recording_id`` = run id.  Without ``--run`` the recorder locks onto the
+  first run it hears and counts others as ``ignored``.
+* ``counts()``: per stream ``in`` (rows received), ``out`` (rows written),
+  ``missing`` (sequence gaps: dropped at the source or lost in transit) and
+  ``source_dropped`` (the publisher's own drop counter, from the header).
+* On stop (SIGINT/SIGTERM in the CLI): drain, undeclare, close the session,
+  write everything and ``disconnect()`` so the footer is written and
+  ``rerun rrd verify`` passes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import signal
+import sys
+import threading
+import time
+from collections import defaultdict
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+
+from . import telemetry as T
+from .blueprint import TIMELINE, default_blueprint
+
+log = logging.getLogger(__name__)
+
+APPLICATION_ID = "telepredict"
+WRITE_PERIOD_S = 0.2
+CHANNEL_CAPACITY = 1 << 16      # samples (each a whole batch) held on the Rust side
+
+_AXES = {3: ["x", "y", "z"], 4: ["x", "y", "z", "roll"]}
+_NAMES = {"arm/joints": ["q1", "q2", "z", "roll"]}
+
+
+class _StreamCount:
+    __slots__ = ("received", "written", "missing", "source_dropped", "next_seq", "batches")
+
+    def __init__(self) -> None:
+        self.received = 0
+        self.written = 0
+        self.missing = 0
+        self.source_dropped = 0
+        self.next_seq: int | None = None
+        self.batches = 0
+
+
+class Recorder:
+    def __init__(self, out: str | Path, run: str | None = None, *,
+                 listen: Iterable[str] | None = None, connect: Iterable[str] | None = None,
+                 config: Any = None, t0: float | None = None, blueprint: bool = True,
+                 write_period: float = WRITE_PERIOD_S, application_id: str = APPLICATION_ID):
+        self.out = Path(out)
+        self.run = T._check_chunk("run", run) if run else None
+        if listen is None and connect is None:
+            listen = [T.DEFAULT_ENDPOINT]
+        self.listen = list(listen or [])
+        self.connect = list(connect or [])
+        self._config = config
+        self.t0 = t0
+        self._blueprint = blueprint
+        self.write_period = float(write_period)
+        self.application_id = application_id
+        self._counts: dict[str, _StreamCount] = defaultdict(_StreamCount)
+        self._events_in = 0
+        self._events_out = 0
+        self.ignored = 0
+        self.bad = 0
+        self._rec = None
+        self._session = None
+        self._sub = None
+        self._stop = threading.Event()
+        self._writer: threading.Thread | None = None
+        self._seen_entities: set[str] = set()
+        self._lock = threading.Lock()
+        self._stopped = False
+        self.write_seconds = 0.0        # time spent in the writer (decode + send_columns)
+
+    # -- lifecycle -------------------------------------------------------
+    def start(self) -> "Recorder":
+        import zenoh
+        cfg = T.zenoh_config(self.connect, self.listen, self._config)
+        self._session = zenoh.open(cfg)
+        sel = f"{T.PREFIX}/{self.run}/**" if self.run else f"{T.PREFIX}/**"
+        self._sub = self._session.declare_subscriber(sel, zenoh.handlers.FifoChannel(CHANNEL_CAPACITY))
+        if self.run:
+            self._open_recording(self.run)
+        self._writer = threading.Thread(target=self._write_loop, name="recorder-writer", daemon=True)
+        self._writer.start()
+        return self
+
+    def stop(self, timeout: float = 30.0) -> dict[str, dict[str, int]]:
+        """Stop subscribing, write everything, finish the file. Idempotent."""
+        if self._stopped:
+            return self.counts()
+        self._stopped = True
+        self._stop.set()
+        if self._writer is not None:
+            self._writer.join(timeout)
+        # whatever arrived between the writer's last drain and now
+        pending = self._drain()
+        try:
+            if self._sub is not None:
+                self._sub.undeclare()
+        except Exception as e:  # pragma: no cover
+            log.debug("undeclare: %s", e)
+        try:
+            if self._session is not None:
+                self._session.close()
+        except Exception as e:  # pragma: no cover
+            log.debug("session close: %s", e)
+        self._session = None
+        self._write(pending)
+        if self._rec is None:
+            self._open_recording(self.run or f"empty-{int(time.time())}")
+        self._rec.flush()
+        self._rec.disconnect()
+        return self.counts()
+
+    def __enter__(self) -> "Recorder":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def counts(self) -> dict[str, Any]:
+        """``{"streams": {"<process>/<stream>": {in, out, missing, source_dropped}}, "events": {...}, ...}``"""
+        with self._lock:
+            streams = {k: {"in": c.received, "out": c.written, "missing": c.missing,
+                           "source_dropped": c.source_dropped}
+                       for k, c in sorted(self._counts.items())}
+        tot_in = sum(s["in"] for s in streams.values())
+        tot_out = sum(s["out"] for s in streams.values())
+        return {"run": self.run, "streams": streams, "in": tot_in, "out": tot_out,
+                "events": {"in": self._events_in, "out": self._events_out},
+                "ignored": self.ignored, "bad": self.bad, "write_seconds": round(self.write_seconds, 4)}
+
+    # -- internals -------------------------------------------------------
+    def _open_recording(self, run: str) -> None:
+        import rerun as rr
+        self.run = run
+        rec = rr.RecordingStream(self.application_id, recording_id=run)
+        for off in ("set_log_tick_enabled", "set_log_time_enabled"):   # only our `time` timeline
+            if hasattr(rec, off):
+                getattr(rec, off)(False)
+        self.out.parent.mkdir(parents=True, exist_ok=True)
+        rec.save(str(self.out), default_blueprint=default_blueprint() if self._blueprint else None)
+        try:
+            rec.send_recording_name(f"telepredict {run}")
+        except Exception:  # pragma: no cover - older/newer API
+            pass
+        rec.log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        _log_workspace(rec)
+        self._rec = rec
+
+    def _drain(self) -> list[tuple[str, bytes]]:
+        out = []
+        sub = self._sub
+        if sub is None:
+            return out
+        try:
+            while True:
+                s = sub.try_recv()
+                if s is None:
+                    break
+                out.append((str(s.key_expr), s.payload.to_bytes()))
+        except Exception as e:  # channel closed
+            log.debug("drain: %s", e)
+        return out
+
+    def _write_loop(self) -> None:
+        while not self._stop.wait(self.write_period):
+            self._write(self._drain())
+        self._write(self._drain())
+
+    def _write(self, items: list[tuple[str, bytes]]) -> None:
+        if not items:
+            return
+        t_start = time.perf_counter()
+        groups: dict[tuple[str, str], list[T.Batch]] = defaultdict(list)
+        events = []
+        for k, payload in items:
+            try:
+                run, process, stream = T.parse_key(k)
+            except T.SchemaError:
+                self.bad += 1
+                continue
+            if self.run is None:
+                self._open_recording(run)
+            if run != self.run:
+                self.ignored += 1
+                continue
+            if stream.startswith("events/"):
+                events.append((process, stream[len("events/"):], payload))
+                continue
+            try:
+                b = T.decode_batch(payload)
+            except T.SchemaError as e:
+                self.bad += 1
+                log.debug("bad payload on %s: %s", k, e)
+                continue
+            c = self._counts[f"{process}/{stream}"]
+            with self._lock:
+                c.received += b.n
+                c.batches += 1
+                if c.next_seq is not None and b.first_seq > c.next_seq:
+                    c.missing += b.first_seq - c.next_seq
+                c.next_seq = max(c.next_seq or 0, b.first_seq + b.n)
+                c.source_dropped = max(c.source_dropped, b.dropped)
+            if b.n:
+                groups[(process, stream)].append(b)
+            if self.t0 is None and b.n:
+                self.t0 = float(b.t[0])
+        for (process, stream), batches in groups.items():
+            t = np.concatenate([b.t for b in batches])
+            v = np.concatenate([b.values for b in batches])
+            try:
+                self._send(process, stream, t, v)
+                with self._lock:
+                    self._counts[f"{process}/{stream}"].written += t.shape[0]
+            except Exception as e:
+                log.warning("recorder: cannot write %s/%s: %s", process, stream, e)
+        for process, name, payload in events:
+            self._events_in += 1
+            try:
+                self._log_event(process, name, payload)
+                self._events_out += 1
+            except Exception as e:
+                log.warning("recorder: cannot write event %s/%s: %s", process, name, e)
+        self.write_seconds += time.perf_counter() - t_start
+
+    def _send(self, process: str, stream: str, t: np.ndarray, v: np.ndarray) -> None:
+        import rerun as rr
+        rec = self._rec
+        path = f"/{process}/{stream}"
+        times = rr.TimeColumn(TIMELINE, duration=t - self.t0)
+        n, dim = v.shape
+        if stream == "arm/points" and dim % 3 == 0:
+            strips = v.reshape(n, dim // 3, 3)
+            if path not in self._seen_entities:
+                self._seen_entities.add(path)
+            rec.send_columns(path, indexes=[times],
+                             columns=rr.LineStrips3D.columns(strips=strips).partition([1] * n))
+            return
+        if path not in self._seen_entities:
+            self._seen_entities.add(path)
+            leaf = stream.rsplit("/", 1)[-1]
+            names = _NAMES.get(stream) or (_AXES.get(dim) if dim > 1 else [leaf]) or [f"{i}" for i in range(dim)]
+            if dim > 1 and len(names) != dim:
+                names = [f"{i}" for i in range(dim)]
+            label = f"{process}/{stream}"
+            names = [label if dim == 1 else f"{label} {a}" for a in names]
+            if stream.startswith("fate/"):
+                rec.log(path, rr.SeriesPoints(names=names, marker_sizes=[2.0] * dim), static=True)
+            else:
+                rec.log(path, rr.SeriesLines(names=names, widths=[1.0] * dim), static=True)
+        rec.send_columns(path, indexes=[times], columns=rr.Scalars.columns(scalars=v))
+
+    def _log_event(self, process: str, name: str, payload: bytes) -> None:
+        import rerun as rr
+        rec = self._rec
+        text = payload.decode("utf-8", "replace")
+        try:
+            msg = json.loads(text)
+        except ValueError:
+            msg = {"data": text}
+        t = msg.get("t") if isinstance(msg, dict) else None
+        data = msg.get("data", msg) if isinstance(msg, dict) else msg
+        if isinstance(t, (int, float)) and math.isfinite(t):
+            if self.t0 is None:
+                self.t0 = float(t)
+            rec.set_time(TIMELINE, duration=float(t) - self.t0)
+        rec.log(f"/{process}/events/{name}",
+                rr.TextLog(f"{name}: {json.dumps(data, sort_keys=True)[:4000]}", level="INFO"))
+        if name == "scene" and isinstance(data, dict):
+            _log_scene(rec, data)
+        rec.reset_time()
+
+
+# --------------------------------------------------------- static scene ----
+
+def _circle(r: float, z: float, n: int = 96) -> np.ndarray:
+    a = np.linspace(0, 2 * np.pi, n)
+    return np.column_stack([r * np.cos(a), r * np.sin(a), np.full(n, z)])
+
+
+def _log_workspace(rec, r_min: float = 0.05, r_max: float = 0.45, z: float = 0.0) -> None:
+    import rerun as rr
+    rec.log("/world/workspace", rr.LineStrips3D([_circle(r_min, z), _circle(r_max, z)],
+                                                colors=[[120, 120, 120]], radii=[0.001]), static=True)
+    rec.log("/world/base", rr.Points3D([[0.0, 0.0, 0.0]], radii=[0.01], colors=[[200, 200, 200]]),
+            static=True)
+
+
+def _log_scene(rec, scene: dict) -> None:
+    """Scene geometry (see docs/telemetry.md, event ``scene``) as static 3-D data."""
+    import rerun as rr
+    ws = scene.get("workspace")
+    if isinstance(ws, dict):
+        _log_workspace(rec, float(ws.get("r_min", 0.05)), float(ws.get("r_max", 0.45)),
+                       float(ws.get("z", 0.0)))
+    for i, b in enumerate(scene.get("boxes", []) or []):
+        try:
+            name = str(b.get("name", f"box{i}")).replace("/", "_")
+            center = [float(x) for x in b["center"]]
+            half = [float(x) for x in b["half_size"]] if "half_size" in b else \
+                [float(x) / 2 for x in b["size"]]
+            color = b.get("color", [90, 140, 200])
+            rec.log(f"/world/scene/{name}",
+                    rr.Boxes3D(centers=[center], half_sizes=[half], colors=[color],
+                               labels=[name], fill_mode="solid"), static=True)
+        except (KeyError, TypeError, ValueError) as e:
+            log.warning("scene: bad box %r: %s", b, e)
+    for i, ln in enumerate(scene.get("lines", []) or []):
+        try:
+            name = str(ln.get("name", f"line{i}")).replace("/", "_")
+            pts = np.asarray(ln["points"], dtype=float).reshape(-1, 3)
+            rec.log(f"/world/scene/{name}", rr.LineStrips3D([pts], labels=[name]), static=True)
+        except (KeyError, TypeError, ValueError) as e:
+            log.warning("scene: bad line %r: %s", ln, e)
+
+
+# ------------------------------------------------------------------ CLI ----
+
+def format_counts(c: dict[str, Any]) -> str:
+    lines = [f"recorder: run {c['run']}: {c['in']} rows in, {c['out']} written; "
+             f"events {c['events']['in']} in, {c['events']['out']} written; "
+             f"ignored {c['ignored']}, bad {c['bad']}"]
+    for k, s in c["streams"].items():
+        extra = ""
+        if s["missing"] or s["source_dropped"]:
+            extra = f"  missing {s['missing']} (source dropped {s['source_dropped']})"
+        lines.append(f"  {k:32s} in {s['in']:8d}  out {s['out']:8d}{extra}")
+    return "\n".join(lines)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", required=True, help="the .rrd file to write")
+    p.add_argument("--run", default=None, help="run id to record (default: the first run heard)")
+    p.add_argument("--listen", action="append", default=None, metavar="EP",
+                   help=f"zenoh endpoint to listen on (repeatable; default {T.DEFAULT_ENDPOINT} "
+                        "unless --connect is given)")
+    p.add_argument("--connect", action="append", default=None, metavar="EP",
+                   help="zenoh endpoint to connect to (a router, or publishers that listen)")
+    p.add_argument("--zenoh-config", default=None, help="a zenoh JSON5 config file (e.g. for a zenohd router)")
+    p.add_argument("--duration", type=float, default=None, help="stop after S seconds (default: until SIGINT/SIGTERM)")
+    p.add_argument("--t0", type=float, default=None, help="time.monotonic() of time zero (default: first sample)")
+    p.add_argument("--counts", default=None, help="also write the in/out counts as JSON to this file")
+    p.add_argument("--no-blueprint", action="store_true", help="do not send the default blueprint")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m dashboards record", description=__doc__.split("\n")[0])
+    add_arguments(p)
+    return run_cli(p.parse_args(argv))
+
+
+def run_cli(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    stop = threading.Event()
+
+    def _on_signal(signum, frame):
+        stop.set()
+
+    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    rec = Recorder(args.out, args.run, listen=args.listen, connect=args.connect,
+                   config=args.zenoh_config, t0=args.t0, blueprint=not args.no_blueprint)
+    try:
+        rec.start()
+    except Exception as e:
+        print(f"recorder: cannot open zenoh (listen {rec.listen}, connect {rec.connect}): {e}", file=sys.stderr)
+        return 1
+    print(f"recorder: listening on {rec.listen or '-'} connect {rec.connect or '-'} "
+          f"recording {'run ' + rec.run if rec.run else 'the first run heard'} -> {rec.out}", flush=True)
+    try:
+        stop.wait(args.duration)
+    finally:
+        counts = rec.stop()
+        for s, h in old.items():
+            signal.signal(s, h)
+    print(format_counts(counts), flush=True)
+    if args.counts:
+        Path(args.counts).write_text(json.dumps(counts, indent=2))
+    return 0
