@@ -162,10 +162,10 @@ def encode(msg: Message, key: bytes | Tagger | None = None) -> bytes:
             raise ValueError(f"truth has {truth.shape[0]} values but values has {n}; they must match")
         payload = values.tobytes() + truth.tobytes()
         flags |= HAS_TRUTH
-        check = math.isfinite(values.dot(_ZEROS[n]) + truth.dot(_ZEROS[n])) if n else True
+        check = all(map(_isfinite, values.tolist())) and all(map(_isfinite, truth.tolist()))
     else:
         payload = values.tobytes()
-        check = math.isfinite(values.dot(_ZEROS[n])) if n else True
+        check = all(map(_isfinite, values.tolist()))
     if not check:
         raise ValueError("values or truth contain NaN or inf; clamp or drop the sample before sending "
                          "(the receiver would reject it as 'nonfinite')")
@@ -240,7 +240,7 @@ class Decoder:
                 raise DecodeError("tag", "tag does not match (wrong key or altered datagram)")
         if nv:
             payload = np.frombuffer(data, dtype="<f8", count=nv, offset=HEADER_SIZE)
-            if not math.isfinite(payload.dot(_ZEROS[nv])):
+            if not all(map(_isfinite, payload.tolist())):
                 raise DecodeError("nonfinite", "NaN or inf in values/truth")
             if flags & HAS_TRUTH:
                 values, truth = payload[:n], payload[n:]
@@ -257,8 +257,8 @@ class Decoder:
 
 _EMPTY = np.zeros(0)
 _EMPTY.flags.writeable = False
-# a·0 is 0 for every finite a and NaN for NaN/inf: one dot product checks a whole payload exactly
-_ZEROS = [np.zeros(i) for i in range(2 * MAX_VALUES + 1)]
+# math.isfinite over tolist(): exact, warning-free (no FP flags raised), fastest for a few values
+_isfinite = math.isfinite
 
 
 def decode(data, key: bytes | Tagger | None = None) -> Message:

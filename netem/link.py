@@ -26,7 +26,7 @@ __all__ = ["Link", "Message", "Kind", "encode", "decode", "Decoder", "DecodeErro
 log = logging.getLogger(__name__)
 
 #: causes added by the link on top of the codec's CAUSES
-LINK_CAUSES = ("reflected", "stranger", "session", "replay", "duplicate", "internal")
+LINK_CAUSES = ("reflected", "stranger", "session", "replay", "duplicate", "jump", "internal")
 
 _EMPTY = np.zeros(0)
 
@@ -62,12 +62,16 @@ class Link:
     repair_after_s: silence of the paired peer after which a new session is accepted.
     sync_window: number of echo samples the RTT min-filter looks at.
     max_batch: most datagrams one ``receive()`` reads (bounds the call under flood).
+    max_jump: a sequence number more than this ahead of the highest seen is rejected
+        ('jump') unless the peer was silent for repair_after_s (then it resynchronises);
+        without it one corrupted or forged datagram would push every later one out of
+        the replay window.
     """
 
     def __init__(self, sock: socket.socket, peer=None, key: bytes | None = None,
                  clock_ns: Callable[[], int] = time.monotonic_ns, session: int | None = None, *,
                  window: int = 1024, repair_after_s: float = 0.5, sync_window: int = 128,
-                 max_batch: int = 4096):
+                 max_batch: int = 4096, max_jump: int = 1 << 16):
         if window < 1:
             raise ValueError(f"window={window}: the replay window must be >= 1 sequence number")
         if sync_window < 1:
@@ -83,6 +87,7 @@ class Link:
         self._window = int(window)
         self._repair_after_ns = int(repair_after_s * 1e9)
         self._max_batch = int(max_batch)
+        self._max_jump = int(max_jump)
         self._sync_window = int(sync_window)
 
         # our sending side
@@ -97,6 +102,7 @@ class Link:
         self.out_of_order = 0
         self.socket_errors = 0   # OSError from recvfrom (e.g. ICMP port unreachable)
         self.peer_restarts = 0
+        self.resyncs = 0         # replay window re-based on a peer's sequence after a silence
         self.rejected: dict[str, int] = {c: 0 for c in CAUSES + LINK_CAUSES}
         self.peer_session: int | None = None
         self.peer_addr: tuple | None = None
@@ -148,7 +154,7 @@ class Link:
                 "sent": self.sent, "unsent": self.unsent, "send_errors": self.send_errors,
                 "received": self.received, "accepted": self.accepted, "lost": self.lost,
                 "out_of_order": self.out_of_order, "socket_errors": self.socket_errors,
-                "peer_restarts": self.peer_restarts, "rejected": dict(self.rejected),
+                "peer_restarts": self.peer_restarts, "resyncs": self.resyncs, "rejected": dict(self.rejected),
                 "offset_ns": self.offset_ns, "rtt_ns": self.rtt_ns, "sync_samples": self.sync_samples,
                 "keyed": self.keyed}
 
@@ -260,11 +266,20 @@ class Link:
         seq, w, ring = msg.seq, self._window, self._ring
         hi = self._hi
         if hi is None or seq > hi:
+            if hi is not None and seq - hi > self._max_jump:
+                if now - self.last_receive_ns <= self._repair_after_ns:
+                    return "jump"
+                ring = self._resync_window(seq)    # after a silence: the peer's count moved on
             self._hi = seq
             if self._lo is None:
                 self._lo = seq
         elif seq <= hi - w:
-            return "replay"
+            if keyed or now - self.last_receive_ns <= self._repair_after_ns:
+                return "replay"
+            # no key, and nothing accepted for repair_after_s: a corrupted or forged datagram
+            # pushed the window ahead of the peer; follow the peer again (self-healing)
+            ring = self._resync_window(seq)
+            self._hi = seq
         elif ring[seq % w] == seq:
             return "duplicate"
         else:
@@ -284,6 +299,15 @@ class Link:
             self._sync_sample(msg.echo_send_ns, msg.echo_hold_ns, msg.send_time_ns, now)
         return None
 
+    def _resync_window(self, seq: int) -> list:
+        self._lost_closed = self.lost
+        self._ring = [-1] * self._window
+        self._lo = seq
+        self._hi = seq
+        self._n_session = 0
+        self.resyncs += 1
+        return self._ring
+
     def _stranger(self, addr, msg) -> str:
         if addr not in self._strangers_logged and len(self._strangers_logged) < 16:
             self._strangers_logged.add(addr)
@@ -298,9 +322,10 @@ class Link:
             self._lost_closed = self.lost
             self._retired.append(self.peer_session)
             self.peer_restarts += 1
-            log.warning("peer restarted: session %016x -> %016x from %s (%s); resetting link state",
-                        self.peer_session, msg.session, addr,
-                        "HELLO" if msg.kind == Kind.HELLO else "BYE seen" if self._peer_bye else "after silence")
+            if self.peer_restarts <= 10 or self.peer_restarts % 1000 == 0:
+                log.warning("peer restarted (#%d): session %016x -> %016x from %s (%s); resetting link state",
+                            self.peer_restarts, self.peer_session, msg.session, addr,
+                            "HELLO" if msg.kind == Kind.HELLO else "BYE seen" if self._peer_bye else "after silence")
         else:
             log.info("paired with peer session %016x at %s%s", msg.session, addr,
                      "" if self.keyed else " (no key: datagrams from other senders are rejected as 'stranger')")

@@ -1,0 +1,57 @@
+"""netem.keys: keygen file format and mode, overwrite refusal, load_key errors."""
+import os
+import stat
+import subprocess
+import sys
+
+import pytest
+
+from netem.keys import load_key, main
+
+
+def test_keygen_writes_64_hex_mode_0600_and_refuses_overwrite(tmp_path, capsys):
+    path = tmp_path / "link.key"
+    assert main(["keygen", "--out", str(path)]) == 0
+    text = path.read_text()
+    assert len(text) == 65 and text.endswith("\n") and bytes.fromhex(text.strip())
+    assert stat.S_IMODE(os.stat(path).st_mode) == 0o600
+    key = load_key(path)
+    assert len(key) == 32 and key.hex() == text.strip()
+    assert main(["--out", str(path)]) == 2                       # exists: refused, file untouched
+    assert "--force" in capsys.readouterr().err
+    assert load_key(path) == key
+    os.chmod(path, 0o644)
+    assert main(["--out", str(path), "--force"]) == 0
+    assert load_key(path) != key and stat.S_IMODE(os.stat(path).st_mode) == 0o600
+
+
+def test_keygen_cli_bad_args_exit_2(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "netem.keys", "keygen"], capture_output=True, text=True)
+    assert r.returncode == 2 and "--out" in r.stderr
+    r = subprocess.run([sys.executable, "-m", "netem.keys", "--out", str(tmp_path / "nodir" / "k")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "cannot write" in r.stderr
+
+
+@pytest.mark.parametrize("content,match", [
+    ("ab" * 31 + "\n", "exactly 64"),
+    ("ab" * 33, "exactly 64"),
+    ("zz" * 32 + "\n", "non-hex"),
+    ("", "exactly 64"),
+])
+def test_load_key_errors(tmp_path, content, match):
+    p = tmp_path / "k"
+    p.write_text(content)
+    with pytest.raises(ValueError, match=match):
+        load_key(p)
+
+
+def test_load_key_missing_and_binary(tmp_path):
+    with pytest.raises(ValueError, match="keygen --out"):
+        load_key(tmp_path / "missing.key")
+    p = tmp_path / "bin"
+    p.write_bytes(b"\xff" * 64)
+    with pytest.raises(ValueError, match="not text"):
+        load_key(p)
+    with pytest.raises(ValueError, match="directory"):
+        load_key(tmp_path)
