@@ -34,11 +34,19 @@ class PredictorSpec:
 SIGNAL_ONLY = ("pf", "kf", "ekf", "hold")
 
 
-def standard_specs(model: str, with_contact: bool = False) -> dict[str, PredictorSpec]:
-    """The paper's set (pf, kf, ekf, hold) on ``model``, plus the input-aware contact PF."""
+def standard_specs(model: str, with_contact: bool = False, only=None) -> dict[str, PredictorSpec]:
+    """The paper's set (pf, kf, ekf, hold) on ``model``, plus the input-aware contact PF.
+
+    ``only`` keeps a subset (by name), e.g. to sweep particle counts without the baselines.
+    """
     specs = {k: PredictorSpec(k, model) for k in SIGNAL_ONLY}
     if with_contact:
         specs = {"pf_contact": PredictorSpec("pf", "contact", uses_input=True), **specs}
+    if only is not None:
+        unknown = set(only) - set(specs)
+        if unknown:
+            raise ValueError(f"unknown predictors {sorted(unknown)}; choose from {list(specs)}")
+        specs = {k: v for k, v in specs.items() if k in only}
     return specs
 
 

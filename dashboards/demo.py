@@ -1,0 +1,194 @@
+"""python -m dashboards demo: the whole system on loopback, one command.
+
+Starts the recorder, the slave, the proxy and the master as separate
+processes (exactly what a user starts in four terminals), runs the scenario,
+stops them cleanly (SIGINT, then SIGTERM, then SIGKILL after bounded waits),
+and writes ``<out>/<stamp>/`` with ``session.rrd``, ``metrics.json``,
+``summary.md`` and each process's summary and log. Ports are free ephemeral
+ports on 127.0.0.1; Zenoh runs peer to peer with the recorder listening.
+"""
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from dashboards import shell
+from dashboards.report import run_markdown
+
+STARTUP_TIMEOUT_S = 30.0
+
+
+def free_port(kind=socket.SOCK_DGRAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Proc:
+    """A child process with its log file; ``ready()`` waits for a line in its log."""
+
+    def __init__(self, name: str, argv: list[str], out_dir: Path, env: dict):
+        self.name = name
+        self.log_path = out_dir / f"{name}.log"
+        self.log = open(self.log_path, "w")
+        self.argv = argv
+        self.p = subprocess.Popen(argv, stdout=self.log, stderr=subprocess.STDOUT, env=env,
+                                  stdin=subprocess.DEVNULL)
+
+    def ready(self, marker: str, timeout: float = STARTUP_TIMEOUT_S) -> None:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if marker in self.log_path.read_text(errors="replace"):
+                return
+            if self.p.poll() is not None:
+                raise RuntimeError(f"{self.name} exited with status {self.p.returncode} while starting; "
+                                   f"see {self.log_path}:\n{self.tail()}")
+            time.sleep(0.05)
+        raise RuntimeError(f"{self.name} did not report {marker!r} within {timeout:.0f} s; see {self.log_path}")
+
+    def tail(self, n: int = 15) -> str:
+        return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-n:])
+
+    def stop(self, grace: float = 10.0) -> int:
+        """SIGINT, then SIGTERM, then SIGKILL, each after a bounded wait."""
+        for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
+            if self.p.poll() is not None:
+                break
+            self.p.send_signal(sig)
+            try:
+                self.p.wait(wait)
+            except subprocess.TimeoutExpired:
+                continue
+        self.log.close()
+        return self.p.returncode
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(prog="python -m dashboards demo", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--duration", type=shell.positive_float, default=None,
+                   help="seconds of teleoperation (default: the scenario's, 5 s for lee2010)")
+    p.add_argument("--out", default="runs", help="parent directory of the run directory (default runs/)")
+    p.add_argument("--scenario", default="lee2010", help="scenario name or TOML path (default lee2010)")
+    p.add_argument("--preset", default="lee2010", help="netem preset (default lee2010)")
+    p.add_argument("--impair", metavar="SPEC", help="netem spec for both directions instead of the preset, "
+                   "e.g. 'delay 63ms 17ms distribution pareto loss 1%%'")
+    p.add_argument("--slave-predictor", default="pf", choices=["pf", "kf", "ekf", "hold"])
+    p.add_argument("--master-predictor", default="pf_contact", choices=["pf_contact", "pf", "kf", "ekf", "hold"])
+    p.add_argument("--particles", type=shell.particles_arg, default=200)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-record", action="store_true", help="skip the Zenoh recorder and the .rrd")
+    p.add_argument("--snapshot", action="store_true", help="also render session.png from the recording")
+    return p.parse_args(argv)
+
+
+def run(argv=None) -> int:
+    args = parse_args(argv)
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    out = Path(args.out) / stamp
+    n = 1
+    while out.exists():
+        n += 1
+        out = Path(args.out) / f"{stamp}-{n}"
+    out.mkdir(parents=True)
+    run_id = out.name
+    zenoh_ep = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
+    env = dict(os.environ, TELEPREDICT_RUN=run_id, TELEPREDICT_ZENOH_CONNECT=zenoh_ep, CI=os.environ.get("CI", "1"),
+               PYTHONUNBUFFERED="1")
+    py = sys.executable
+    slave_port, proxy_port = free_port(), free_port()
+    common = ["--seed", str(args.seed), "--particles", str(args.particles), "--scenario", args.scenario,
+              "--run", run_id]
+    procs: list[Proc] = []
+    print(f"telepredict demo → {out}", flush=True)
+    try:
+        if not args.no_record:
+            rec = Proc("recorder", [py, "-m", "dashboards", "record", "--out", str(out / "session.rrd"),
+                                    "--run", run_id, "--listen", zenoh_ep], out, env)
+            procs.append(rec)
+            rec.ready("recording")
+        slave = Proc("slave", [py, "-m", "slave", "--listen", f"127.0.0.1:{slave_port}",
+                               "--predictor", args.slave_predictor, "--summary-json", str(out / "slave.json"),
+                               *common, *([] if not args.no_record else ["--no-telemetry"])], out, env)
+        procs.append(slave)
+        impair = ["--both", args.impair] if args.impair else ["--preset", args.preset]
+        proxy = Proc("netem", [py, "-m", "netem", "--listen", f"127.0.0.1:{proxy_port}",
+                               "--upstream", f"127.0.0.1:{slave_port}", *impair, "--seed", str(args.seed),
+                               "--record", str(out / "netem.csv"), "--run", run_id,
+                               *([] if not args.no_record else ["--no-telemetry"])], out, env)
+        procs.append(proxy)
+        slave.ready("listening on")
+        proxy.ready("forwarding")
+        master_argv = [py, "-m", "master", "--connect", f"127.0.0.1:{proxy_port}",
+                       "--predictor", args.master_predictor, "--summary-json", str(out / "master.json"),
+                       *common, *([] if not args.no_record else ["--no-telemetry"])]
+        if args.duration:
+            master_argv += ["--duration", str(args.duration)]
+        master = Proc("master", master_argv, out, env)
+        procs.append(master)
+        print("running: recorder, slave, netem proxy, master (logs in the run directory) …", flush=True)
+        budget = (args.duration or 60.0) + STARTUP_TIMEOUT_S + 30.0
+        try:
+            master.p.wait(budget)
+        except subprocess.TimeoutExpired:
+            raise RuntimeError(f"master did not finish within {budget:.0f} s; see {master.log_path}") from None
+        if master.p.returncode != 0:
+            raise RuntimeError(f"master exited with status {master.p.returncode}:\n{master.tail()}")
+        time.sleep(0.3)                     # let the last force samples and telemetry land
+    except RuntimeError as exc:
+        for p in reversed(procs):
+            p.stop(grace=3.0)
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        for name in ("slave", "netem", "recorder"):
+            for p in procs:
+                if p.name == name:
+                    p.stop()
+    return _finish(out, run_id, args)
+
+
+def _finish(out: Path, run_id: str, args) -> int:
+    try:
+        master = json.loads((out / "master.json").read_text())
+        slave = json.loads((out / "slave.json").read_text())
+    except (OSError, ValueError) as exc:
+        print(f"error: a process summary is missing or unreadable ({exc}); see the logs in {out}", file=sys.stderr)
+        return 1
+    netem_stats = {}
+    if (out / "netem.json").exists():
+        netem_stats = json.loads((out / "netem.json").read_text())
+    result = {"mode": "live", "run": run_id, "scenario": master.get("scenario"), "seed": args.seed,
+              "particles": args.particles, "duration_s": (master.get("loop", {}).get("ticks") or 0) / 1000.0,
+              "master": master, "slave": slave, "netem": netem_stats,
+              "recording": None if args.no_record else str(out / "session.rrd")}
+    shell.write_json(str(out / "metrics.json"), result)
+    md = run_markdown(result)
+    if not args.no_record:
+        md += f"\nRecording: `{out / 'session.rrd'}` (open with `rerun {out / 'session.rrd'}`).\n"
+    if args.snapshot and not args.no_record:
+        from dashboards.snapshot import snapshot
+        try:
+            snapshot(str(out / "session.rrd"), str(out / "session.png"))
+            md += f"Snapshot: `{out / 'session.png'}`.\n"
+        except Exception as exc:  # a missing viewer/driver must not lose the run
+            md += f"Snapshot skipped: {exc}\n"
+    (out / "summary.md").write_text(md)
+    print(md)
+    return 0
+
+
+def main(argv=None) -> int:
+    return shell.main_guard(run, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

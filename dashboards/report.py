@@ -1,0 +1,61 @@
+"""Markdown tables of run summaries, in the paper's display units (mm, mN)."""
+from __future__ import annotations
+
+#: stream -> (summary side, display unit, factor from SI)
+STREAMS = {"motion": ("slave", "mm", 1e3), "force": ("master", "mN", 1e3)}
+
+
+def _fmt(v, factor=1.0, square=False, digits=3):
+    if v is None:
+        return "–"
+    return f"{v * (factor ** 2 if square else factor):.{digits}g}"
+
+
+def predictor_table(summary: dict, stream: str) -> str:
+    """One stream's predictors: RMSE/MAE/MSE in full-delay, paper one-step and 3.0–3.5 s window."""
+    _, unit, k = STREAMS[stream]
+    rows = [f"| {stream} predictor | full RMSE ({unit}) | full MAE ({unit}) | full MSE ({unit}²) "
+            f"| one-step RMSE ({unit}) | 3.0–3.5 s RMSE ({unit}) | vs hold (full RMSE) |",
+            "|---|---|---|---|---|---|---|"]
+    preds = summary.get("predictors", {})
+    hold = (preds.get("hold", {}).get("full") or {}).get("rmse")
+    for name, e in preds.items():
+        full, one, win = e.get("full", {}), e.get("one_step", {}), e.get("window", {})
+        ratio = "–" if not hold or full.get("rmse") is None else f"{full['rmse'] / hold:.2f}×"
+        rows.append(f"| {name} | {_fmt(full.get('rmse'), k)} | {_fmt(full.get('mae'), k)} "
+                    f"| {_fmt(full.get('mse'), k, square=True)} | {_fmt(one.get('rmse'), k)} "
+                    f"| {_fmt(win.get('rmse'), k)} | {ratio} |")
+    return "\n".join(rows)
+
+
+def run_markdown(result: dict) -> str:
+    """The demo's summary.md: errors per stream and predictor, delay, losses, loop timing."""
+    m, s = result["master"], result["slave"]
+    lines = [f"# telepredict run {result.get('run', '')}".rstrip(), "",
+             f"scenario **{result.get('scenario')}**, seed {result.get('seed')}, "
+             f"{result.get('particles')} particles, {result.get('mode', 'live')} mode, "
+             f"{result.get('duration_s', 0):.1f} s", "",
+             "Errors are against the true remote signal (3-D tip position for motion, roll apart; "
+             "3-D force). *full* = prediction of the current value x̂(k|k−n); *one-step* = the paper's "
+             "x̂(k−n+1|k−n); hold = last sample, no prediction.", "",
+             predictor_table(s, "motion"), "", predictor_table(m, "force"), "",
+             "| link | samples sent | received | lost | late (ignored) | delay mean / p99 / max (ms) |",
+             "|---|---|---|---|---|---|"]
+    for label, side in (("motion master→slave", s), ("force slave→master", m)):
+        smp, d = side.get("samples", {}), side.get("delay_ms", {})
+        sender = m if side is s else s
+        lines.append(f"| {label} | {sender.get('samples', {}).get('sent', '–')} | {smp.get('received', '–')} "
+                     f"| {smp.get('lost', '–')} | {smp.get('late', '–')} "
+                     f"| {_fmt(d.get('mean'))} / {_fmt(d.get('p99'))} / {_fmt(d.get('max'))} |")
+    loops = [(n, x.get("loop")) for n, x in (("master", m), ("slave", s)) if x.get("loop")]
+    if loops:
+        lines += ["", "| loop | rate (Hz) | period error p50 / p99 / max (µs) | overruns |", "|---|---|---|---|"]
+        for name, lp in loops:
+            pe = lp.get("period_error_us", {})
+            lines.append(f"| {name} | {lp.get('rate_hz')} | {_fmt(pe.get('p50'))} / {_fmt(pe.get('p99'))} "
+                         f"/ {_fmt(pe.get('max'))} | {lp.get('overruns')} |")
+    contact = s.get("contact")
+    if contact:
+        lines += ["", f"Contact: {contact.get('ticks')} ms in contact, peak force "
+                      f"{_fmt(contact.get('max_force_n'))} N."]
+    return "\n".join(lines) + "\n"

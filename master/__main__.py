@@ -1,0 +1,133 @@
+"""python -m master --connect HOST:PORT: the haptic master process (live shell around master.core)."""
+from __future__ import annotations
+
+import argparse
+import logging
+import socket
+import sys
+
+import numpy as np
+
+from dashboards import shell
+from netem.pacing import Pacer, try_realtime
+
+log = logging.getLogger("telepredict.master")
+
+EXAMPLES = """examples:
+  python -m master --connect 127.0.0.1:9000                # the proxy's --listen address
+  python -m master --connect 127.0.0.1:9000 --duration 20 --predictor pf --summary-json master.json
+"""
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(prog="python -m master", description=__doc__, epilog=EXAMPLES,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--connect", type=shell.address, required=True, metavar="HOST:PORT",
+                   help="UDP address of the slave, or of the proxy in front of it")
+    shell.add_common_args(p, "pf_contact", ["pf_contact", "pf", "kf", "ekf", "hold"])
+    return p.parse_args(argv)
+
+
+def run(argv=None) -> int:
+    args = parse_args(argv)
+    shell.setup_logging(args.log_level, "master")
+    from dashboards.live import delay_tracker, link_summary, run_loop_summary
+    from master.core import MasterConfig, MasterCore
+    from master.scenario import load_scenario
+    from netem.link import Kind, Link
+
+    try:
+        sc = load_scenario(args.scenario)
+    except (ValueError, OSError) as exc:
+        raise shell.UsageError(str(exc)) from None
+    key = shell.load_key(args.key_file)
+    clock = shell.make_clock(args.clock_offset)
+    host, port = args.connect
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_DGRAM)
+    sock.bind(("::1" if family == socket.AF_INET6 else "127.0.0.1", 0) if host in ("127.0.0.1", "::1", "localhost")
+              else ("", 0))
+    sock.setblocking(False)
+    link = Link(sock, peer=(host, port), key=key, clock_ns=clock)
+    duration = args.duration if args.duration is not None else float(sc.duration)
+    t0 = clock() / 1e9
+    core = MasterCore(sc, MasterConfig(predictor=args.predictor, particles=args.particles, seed=args.seed,
+                                       motion_period=1.0 / sc.motion_rate, force_period=1.0 / sc.force_rate,
+                                       motion_noise=None if args.no_noise else sc.noise["motion"].make()),
+                      t0=t0)
+    log.info("sending to %s:%d (%s); scenario %s for %.1f s, predictor %s, seed %d",
+             host, port, "authenticated" if key else "no key", sc.name, duration, args.predictor, args.seed)
+    if args.realtime:
+        log.info(try_realtime())
+    tel = shell.make_telemetry(args, "master")
+    tel.event("config", {"process": "master", "scenario": sc.name, "seed": args.seed,
+                         "predictor": args.predictor, "particles": args.particles, "duration": duration})
+    stop = shell.StopFlag()
+    pacer = Pacer(1.0 / core.cfg.dt, clock=clock)
+    delays = delay_tracker()
+    sent = 0
+    session = None
+    end_ns = int((t0 + duration) * 1e9)
+    try:
+        while not stop.stop and clock() < end_ns:
+            tick_ns = pacer.wait()
+            now_ns = clock()
+            now = now_ns / 1e9
+            for msg in link.receive():
+                if msg.kind != Kind.FORCE:
+                    continue
+                if session is not None and msg.session != session:
+                    log.info("slave session changed (%x -> %x): predictors reset", session, msg.session)
+                    core.reset_session()
+                session = msg.session
+                t_s = link.to_local_ns(msg.sample_time_ns) / 1e9
+                delays.add(now - t_s)
+                core.on_force(t_s, now, msg.values, msg.truth)
+                tel.put("force/received", t_s, msg.values)
+                tel.put("link/delay_ms", now, (now - t_s) * 1e3)
+                if msg.truth is not None:
+                    tel.put("force/true", t_s, msg.truth)
+            motion, rendered = core.tick(now)
+            t = now
+            if motion is not None:
+                link.send(Kind.MOTION, motion[0], sample_time_ns=now_ns, truth=motion[1])
+                sent += 1
+                tel.put("motion/sent", t, motion[0])
+            tel.put("motion/true", t, core.pose)
+            tel.put("device/position", t, core.device_pos)
+            tel.put("force/rendered", t, rendered)
+            for name, est in core.last_predictions.items():
+                tel.put(f"force/pred/{name}", t, est)
+            tel.put("loop/period_error_us", t, (now_ns - tick_ns) / 1e3)
+            if pacer.k % 20 == 0:
+                tel.put("link/rtt_ms", t, link.rtt_ns / 1e6 if link.rtt_ns is not None else np.nan)
+                tel.put("link/offset_ms", t, link.offset_ns / 1e6 if link.offset_ns is not None else np.nan)
+                if args.predictor.startswith("pf"):
+                    d = core.bank.diagnostics(args.predictor)
+                    tel.put("pf/ess", t, d.get("ess", np.nan))
+                    tel.put("pf/n", t, d.get("n_particles", np.nan))
+    finally:
+        summary = core.summary()
+        summary.update(run_loop_summary(pacer, stop))
+        summary["samples"] = {"sent": sent, **link_summary(link, core.bank)}
+        summary["link"] = {"rejected": dict(link.rejected), **link.stats()}
+        summary["delay_ms"] = delays.summary()
+        summary["device"] = core.device.stats() if hasattr(core.device, "stats") else {}
+        summary["seed"] = args.seed
+        summary["scenario"] = sc.name
+        tel.event("summary", summary)
+        summary["telemetry"] = tel.stats()
+        tel.close()
+        sock.close()
+        shell.write_json(args.summary_json, summary)
+        log.info("stopped (%s); %d motion samples sent, %d force received",
+                 stop.signal or "duration reached", sent, summary["samples"]["received"])
+    return 0
+
+
+def main(argv=None) -> int:
+    return shell.main_guard(run, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

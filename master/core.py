@@ -1,0 +1,179 @@
+"""The master's functional core: operator and device in, motion out, force rendered.
+
+Time is an argument (seconds on the master's clock); the live process
+(master/__main__.py) and the offline driver (dashboards/offline.py) both call
+it. Each tick: the operator moves the device; every ``motion_period`` a pose
+sample (true pose in slave coordinates + sensor noise) is due for sending;
+every predictor estimates the slave's *current* contact force from the
+delayed force samples — the input-aware ``pf_contact`` uses the master's own
+position (known here without delay) as its input u — and the one in charge is
+rendered to the hand within the device's limits.
+
+Safety: when force samples stop arriving, the rendered force fades linearly to
+zero (after ``stale_after``, over ``fade_time``: within 100 ms by default), so
+a stale force is never rendered; it comes back as soon as samples do.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dashboards.evaluation import StreamEvaluator
+from master.device import DeviceMap, HapticDevice
+from master.operator import Operator
+from predict.bank import PredictorBank, component_seed, standard_specs
+
+
+FORCE_GROUPS = {"all": slice(0, 3), "x": slice(0, 1)}
+
+
+class PositionHistory:
+    """The master's own recent positions, to know u at a (past) force sample time."""
+
+    def __init__(self, dim: int = 3, keep: int = 4096):
+        self.keep = keep
+        self.t = np.empty(2 * keep)
+        self.v = np.empty((2 * keep, dim))
+        self.n = 0
+
+    def append(self, t: float, value) -> None:
+        if self.n == len(self.t):               # keep the newest half, contiguous
+            self.t[: self.keep] = self.t[self.keep:]
+            self.v[: self.keep] = self.v[self.keep:]
+            self.n = self.keep
+        self.t[self.n] = t
+        self.v[self.n] = value
+        self.n += 1
+
+    def at(self, t: float) -> np.ndarray:
+        """Linear interpolation at ``t``, clamped to the oldest/newest entry."""
+        ts = self.t[: self.n]
+        i = int(np.searchsorted(ts, t))
+        if i <= 0:
+            return self.v[0].copy()
+        if i >= self.n:
+            return self.v[self.n - 1].copy()
+        w = (t - ts[i - 1]) / (ts[i] - ts[i - 1])
+        return (1 - w) * self.v[i - 1] + w * self.v[i]
+
+
+@dataclass
+class MasterConfig:
+    predictor: str = "pf_contact"     # the one rendered to the hand
+    particles: int | str = 200
+    seed: int = 0
+    dt: float = 1e-3
+    motion_period: float = 0.02
+    force_period: float = 1e-3        # the slave's sample period (paper one-step horizon)
+    stale_after: float = 0.05         # s without force -> start fading
+    fade_time: float = 0.05           # s to fade to zero
+    motion_noise: object | None = None
+    model_params: dict = field(default_factory=dict)
+    predictors: tuple[str, ...] | None = None   # subset of pf_contact, pf, kf, ekf, hold (default all)
+
+
+class MasterCore:
+    """Operator + device + force predictors; see module doc."""
+
+    def __init__(self, scenario, cfg: MasterConfig, t0: float = 0.0):
+        self.cfg = cfg
+        self.scenario = scenario
+        self.t0 = t0
+        self.operator = Operator.from_scenario(scenario, seed=component_seed(cfg.seed, "master.operator"))
+        self.device = HapticDevice()
+        self.map = DeviceMap.from_scenario(scenario)
+        self.bank = PredictorBank(standard_specs("force", with_contact=True, only=cfg.predictors), dim=3,
+                                  particles=cfg.particles, seed=cfg.seed, model_params=cfg.model_params)
+        if cfg.predictor not in self.bank.names:
+            raise ValueError(f"unknown predictor {cfg.predictor!r}; choose from {self.bank.names}")
+        self.evaluator = StreamEvaluator(self.bank.names, dim=3, groups=FORCE_GROUPS)
+        self.noise_rng = np.random.default_rng(component_seed(cfg.seed, "master.motion_noise"))
+        self.history = PositionHistory()
+        self.next_motion = t0
+        self.motion_seq = 0
+        self.last_arrival: float | None = None
+        self.rejected_values = 0
+        self.fades = 0
+        self._fading = False
+        self.device_pos = np.zeros(4)
+        self.pose = np.zeros(4)
+        self.rendered = np.zeros(3)
+        self.last_predictions: dict[str, np.ndarray] = {}
+
+    @property
+    def duration(self) -> float:
+        return float(self.scenario.duration)
+
+    # -- inputs -------------------------------------------------------------
+    def on_force(self, sample_time: float, arrival: float, values, truth=None) -> bool:
+        """One force sample (master-clock times). Non-finite values are rejected and counted."""
+        values = np.asarray(values, dtype=float)
+        if values.shape != (3,) or not np.all(np.isfinite(values)):
+            self.rejected_values += 1
+            return False
+        if truth is not None:
+            self.evaluator.add_truth(sample_time, truth)
+        accepted = self.bank.observe(sample_time, values, u=self.history.at(sample_time))
+        if accepted:
+            self.last_arrival = arrival if self.last_arrival is None else max(self.last_arrival, arrival)
+            step = sample_time + self.cfg.force_period
+            for name, est in self.bank.predict_all(step, u=self.history.at(step)).items():
+                self.evaluator.add_one_step(name, step, est)
+        return accepted
+
+    def reset_session(self) -> None:
+        """The slave restarted: its old force samples say nothing about the new session."""
+        self.bank.reset()
+        self.last_arrival = None
+
+    # -- the tick -----------------------------------------------------------
+    def tick(self, now: float):
+        """Advance one dt at master time ``now``.
+
+        Returns ``(motion, rendered_force)`` where ``motion`` is ``None`` or a
+        ``(sent_pose, true_pose)`` pair due for sending this tick.
+        """
+        tau = now - self.t0
+        self.device_pos = self.device.clamp(self.operator.position(tau))
+        self.pose = np.asarray(self.map.to_slave(self.device_pos), dtype=float)
+        self.history.append(now, self.pose[:3])
+        motion = None
+        if now >= self.next_motion:
+            sent = self.pose
+            if self.cfg.motion_noise is not None:
+                sent = self.pose + self.cfg.motion_noise.sample(self.noise_rng, 4)
+            motion = (sent, self.pose.copy())
+            self.motion_seq += 1
+            self.next_motion = self.t0 + self.motion_seq * self.cfg.motion_period
+
+        force = np.zeros(3)
+        if self.bank.last_sample_time is not None:
+            preds = self.bank.predict_all(now, u=self.pose[:3])
+            self.last_predictions = preds
+            for name, est in preds.items():
+                self.evaluator.add_prediction(name, now, est)
+            force = preds[self.cfg.predictor] * self._fade(now)
+        device_force = self.map.to_device_force(force)
+        self.rendered = np.asarray(self.device.render(device_force, self.cfg.dt), dtype=float)
+        return motion, self.rendered
+
+    def _fade(self, now: float) -> float:
+        stale = now - self.last_arrival - self.cfg.stale_after
+        if stale <= 0:
+            self._fading = False
+            return 1.0
+        if not self._fading:
+            self._fading = True
+            self.fades += 1
+        return max(0.0, 1.0 - stale / self.cfg.fade_time)
+
+    # -- results ------------------------------------------------------------
+    def summary(self) -> dict:
+        pf = self.bank.diagnostics(self.cfg.predictor) if self.cfg.predictor.startswith("pf") else {}
+        return {
+            "stream": "force",
+            "predictors": self.evaluator.scores(self.t0),
+            "safety": {"force_fades": self.fades, "rejected_values": self.rejected_values},
+            "pf": pf,
+        }

@@ -1,0 +1,87 @@
+"""Precise loop pacing on the monotonic clock, and loop-timing statistics.
+
+DESIGN.md (measured here): ``time.sleep`` to a deadline is ~0.1 ms late at
+p50, selector/asyncio timeouts round up to whole milliseconds. So we sleep
+until ``spin`` before the deadline and busy-wait the rest (p50 ~10 µs). The
+deadlines are fixed multiples of the period from the start, so sample times
+stay on a regular grid; a tick that starts more than a period late is an
+overrun and the missed deadlines are skipped, not replayed in a burst.
+"""
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+
+
+def sleep_until(deadline_ns: int, spin_ns: int = 300_000, clock=time.monotonic_ns) -> int:
+    """Return at ``deadline_ns`` (monotonic) as precisely as a Python thread can; returns now."""
+    remaining = deadline_ns - clock()
+    if remaining > spin_ns:
+        time.sleep((remaining - spin_ns) / 1e9)
+    now = clock()
+    while now < deadline_ns:
+        now = clock()
+    return now
+
+
+class LoopStats:
+    """Period error (lateness of each tick against its deadline) in a bounded ring."""
+
+    def __init__(self, rate_hz: float, keep: int = 1 << 20):
+        self.rate_hz = rate_hz
+        self.err_us = np.zeros(keep, dtype=np.float32)
+        self.n = 0
+        self.overruns = 0
+        self.ticks = 0
+
+    def add(self, lateness_us: float) -> None:
+        self.err_us[self.n % len(self.err_us)] = lateness_us
+        self.n += 1
+        self.ticks += 1
+
+    def summary(self) -> dict:
+        e = self.err_us[: min(self.n, len(self.err_us))]
+        if e.size == 0:
+            pct = {"p50": None, "p99": None, "max": None}
+        else:
+            pct = {"p50": float(np.percentile(e, 50)), "p99": float(np.percentile(e, 99)),
+                   "max": float(e.max())}
+        return {"rate_hz": self.rate_hz, "ticks": self.ticks, "period_error_us": pct,
+                "overruns": self.overruns}
+
+
+class Pacer:
+    """Yields tick deadlines at ``rate_hz``; ``wait()`` sleeps then spins to the next one."""
+
+    def __init__(self, rate_hz: float, clock=time.monotonic_ns, spin_ns: int = 300_000):
+        self.period_ns = int(round(1e9 / rate_hz))
+        self.clock = clock
+        self.spin_ns = spin_ns
+        self.start_ns = clock()
+        self.k = 0
+        self.stats = LoopStats(rate_hz)
+
+    def wait(self) -> int:
+        """Block until the next deadline; returns that deadline (the tick's nominal time, ns)."""
+        deadline = self.start_ns + self.k * self.period_ns
+        now = self.clock()
+        if now - deadline > self.period_ns:          # overrun: skip the missed ticks
+            skipped = (now - deadline) // self.period_ns
+            self.stats.overruns += 1
+            self.k += int(skipped)
+            deadline = self.start_ns + self.k * self.period_ns
+        now = sleep_until(deadline, self.spin_ns, self.clock)
+        self.stats.add((now - deadline) / 1e3)
+        self.k += 1
+        return deadline
+
+
+def try_realtime(priority: int = 10) -> str:
+    """Ask for SCHED_FIFO; returns a sentence saying what happened (never raises)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return f"SCHED_FIFO priority {priority}"
+    except (AttributeError, PermissionError, OSError) as exc:
+        return f"SCHED_FIFO not permitted ({exc.__class__.__name__}: {exc}); running SCHED_OTHER"

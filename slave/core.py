@@ -1,0 +1,142 @@
+"""The slave's functional core: delayed motion in, arm physics, contact force out.
+
+Time is an argument (seconds on the slave's clock), so the same core runs in
+the live process (slave/__main__.py, wall clock, real UDP) and in the offline
+driver (dashboards/offline.py, simulated time).
+
+Each tick: every predictor estimates the master's *current* pose from the
+delayed samples; the one in charge is the arm's target; the world steps one
+dt; the tip's contact force is the sample sent back (plus sensor noise, as in
+the paper). Safety: predictions are not extrapolated more than
+``max_horizon`` past the newest sample (hold instead), and when no motion has
+arrived for ``hold_timeout`` the arm safe-stops: its target freezes at the
+tip's present pose, so it stops and does not push.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dashboards.evaluation import StreamEvaluator
+from predict.bank import PredictorBank, component_seed, standard_specs
+from slave.world import World
+
+MOTION_GROUPS = {"position": slice(0, 3), "roll": slice(3, 4), "x": slice(0, 1)}
+
+
+@dataclass
+class SlaveConfig:
+    scene: str = "lee2010"
+    predictor: str = "pf"             # the one that drives the arm
+    particles: int | str = 200
+    seed: int = 0
+    dt: float = 1e-3
+    motion_period: float = 0.02       # the master's sample period (paper one-step horizon)
+    hold_timeout: float = 0.2         # s without motion -> safe stop
+    max_horizon: float = 0.3          # s past the newest sample beyond which we hold
+    force_noise: object | None = None  # a predict.models noise law with .sample(rng, size), or None
+    model_params: dict = field(default_factory=dict)
+    predictors: tuple[str, ...] | None = None   # subset of pf, kf, ekf, hold (default all)
+
+
+class SlaveCore:
+    """Predictors + world + force sensing; see module doc."""
+
+    def __init__(self, cfg: SlaveConfig):
+        self.cfg = cfg
+        self.world = World(scene=cfg.scene, dt=cfg.dt, seed=cfg.seed)
+        self.bank = PredictorBank(standard_specs("motion", only=cfg.predictors), dim=4, particles=cfg.particles,
+                                  seed=cfg.seed, model_params=cfg.model_params)
+        if cfg.predictor not in self.bank.names:
+            raise ValueError(f"unknown predictor {cfg.predictor!r}; choose from {self.bank.names}")
+        self.evaluator = StreamEvaluator(self.bank.names, dim=4, groups=MOTION_GROUPS)
+        self.noise_rng = np.random.default_rng(component_seed(cfg.seed, "slave.force_noise"))
+        self.last_arrival: float | None = None
+        self.origin: float | None = None     # sample time of the first motion sample (run time 0)
+        self.safe_stopped = False
+        self.safe_stops = 0
+        self.held_ticks = 0
+        self.rejected_values = 0
+        self._frozen_target = None
+        self.state = None
+        self.contact_ticks = 0
+        self.max_force = 0.0
+        self.last_predictions: dict[str, np.ndarray] = {}
+
+    # -- inputs -------------------------------------------------------------
+    def on_motion(self, sample_time: float, arrival: float, values, truth=None) -> bool:
+        """One motion sample (slave-clock times). Non-finite values are rejected and counted."""
+        values = np.asarray(values, dtype=float)
+        if values.shape != (4,) or not np.all(np.isfinite(values)):
+            self.rejected_values += 1
+            return False
+        if self.origin is None:
+            self.origin = sample_time
+        if truth is not None:
+            self.evaluator.add_truth(sample_time, truth)
+        accepted = self.bank.observe(sample_time, values)
+        if accepted:
+            self.last_arrival = arrival if self.last_arrival is None else max(self.last_arrival, arrival)
+            step = sample_time + self.cfg.motion_period
+            for name, est in self.bank.predict_all(step).items():
+                self.evaluator.add_one_step(name, step, est)
+        return accepted
+
+    def reset_session(self) -> None:
+        """The master restarted: forget its samples, keep the arm where it is."""
+        self.bank.reset()
+        self.last_arrival = None
+        self.origin = None
+
+    # -- the tick -----------------------------------------------------------
+    def tick(self, now: float):
+        """Advance one dt at slave time ``now``; returns (force_sent, force_true, world_state)."""
+        target = self._target(now)
+        self.state = self.world.step(target)
+        f_true = np.asarray(self.state.force, dtype=float)
+        self.contact_ticks += bool(self.state.in_contact)
+        self.max_force = max(self.max_force, float(np.linalg.norm(f_true)))
+        f_sent = f_true
+        if self.cfg.force_noise is not None:
+            f_sent = f_true + self.cfg.force_noise.sample(self.noise_rng, 3)
+        return f_sent, f_true, self.state
+
+    def _target(self, now: float):
+        last = self.bank.last_sample_time
+        if last is None:                      # nothing yet: stay where we are
+            return self._hold_tip()
+        if now - self.last_arrival > self.cfg.hold_timeout:
+            if not self.safe_stopped:
+                self.safe_stopped = True
+                self.safe_stops += 1
+                self._frozen_target = None
+            return self._hold_tip()
+        self.safe_stopped = False
+        self._frozen_target = None
+        horizon = min(now, last + self.cfg.max_horizon)
+        if horizon < now:
+            self.held_ticks += 1
+        preds = self.bank.predict_all(horizon)
+        self.last_predictions = preds
+        for name, est in preds.items():
+            self.evaluator.add_prediction(name, now, est)
+        return preds[self.cfg.predictor]
+
+    def _hold_tip(self):
+        if self._frozen_target is None:
+            self._frozen_target = np.array(self.world.state.tip, dtype=float)
+        return self._frozen_target
+
+    # -- results ------------------------------------------------------------
+    def summary(self) -> dict:
+        origin = self.origin if self.origin is not None else 0.0
+        pf = self.bank.diagnostics(self.cfg.predictor) if self.cfg.predictor.startswith("pf") else {}
+        return {
+            "stream": "motion",
+            "predictors": self.evaluator.scores(origin),
+            "safety": {"safe_stops": self.safe_stops, "held_ticks": self.held_ticks,
+                       "rejected_values": self.rejected_values},
+            "pf": pf,
+            "contact": {"ticks": self.contact_ticks, "max_force_n": self.max_force},
+        }
