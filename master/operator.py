@@ -296,6 +296,7 @@ class HandImpedance:
         M[1, 0], M[1, 1], M[1, 2] = -k / m, -b / m, 1.0 / m
         E = expm(M * dt)
         self._Ad, self._Bd, self._dt = E[:2, :2], E[:2, 2], dt
+        self._Ad_f, self._Bd_f = self._Ad.tolist(), self._Bd.tolist()
 
     def step(self, t: float, dt: float, intended_pos, external_force) -> np.ndarray:
         """Advance ``dt`` s under ``external_force`` (3,) N; return the hand pose (4,)."""
@@ -304,13 +305,14 @@ class HandImpedance:
         f = np.asarray(external_force, dtype=float).reshape(-1)
         if f.shape != (3,):
             raise ValueError(f"HandImpedance.step: external_force must have 3 components (N), got {f.shape}")
-        if not np.all(np.isfinite(f)):
+        if not math.isfinite(f[0] + f[1] + f[2]):
             f = np.zeros(3)
         if self._dt != dt:
             self._discretise(dt)
-        s = np.stack([self.e, self.ed])               # (2, 3)
-        s = self._Ad @ s + np.outer(self._Bd, f)      # type: ignore[operator]
-        self.e, self.ed = s[0], s[1]
+        (a00, a01), (a10, a11) = self._Ad_f
+        b0, b1 = self._Bd_f
+        e, ed = self.e, self.ed
+        self.e, self.ed = a00 * e + a01 * ed + b0 * f, a10 * e + a11 * ed + b1 * f
         self.t = t
         pos = np.array(intended_pos, dtype=float).reshape(4)
         pos[:3] += self.e
