@@ -254,7 +254,7 @@ class Recorder:
         import rerun as rr
         rec = self._rec
         path = f"/{process}/{stream}"
-        times = rr.TimeColumn(TIMELINE, duration=t - self.t0)
+        times = rr.TimeColumn(TIMELINE, duration=_ns(t - self.t0))
         n, dim = v.shape
         if stream == "arm/points" and dim % 3 == 0:
             strips = v.reshape(n, dim // 3, 3)
@@ -290,12 +290,17 @@ class Recorder:
         if isinstance(t, (int, float)) and math.isfinite(t):
             if self.t0 is None:
                 self.t0 = float(t)
-            rec.set_time(TIMELINE, duration=float(t) - self.t0)
+            rec.set_time(TIMELINE, duration=_ns(np.array([float(t) - self.t0]))[0])
         rec.log(f"/{process}/events/{name}",
                 rr.TextLog(f"{name}: {json.dumps(data, sort_keys=True)[:4000]}", level="INFO"))
         if name == "scene" and isinstance(data, dict):
             _log_scene(rec, data)
         rec.reset_time()
+
+
+def _ns(seconds: np.ndarray) -> np.ndarray:
+    """Seconds -> timedelta64[ns], rounded (rerun truncates float seconds: 0.002 -> 1999999 ns)."""
+    return np.round(np.asarray(seconds, dtype=np.float64) * 1e9).astype(np.int64).astype("timedelta64[ns]")
 
 
 # --------------------------------------------------------- static scene ----
