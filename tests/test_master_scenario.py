@@ -171,3 +171,14 @@ def test_invalid_toml_and_unreadable(tmp_path):
     q.write_bytes(b"\xff\xfe\x00")
     with pytest.raises(ValueError, match="not UTF-8"):
         load_scenario(q)
+
+
+def test_noise_spec_makes_predict_noise():
+    pytest.importorskip("predict.models")
+    import numpy as np
+    sc = load_scenario("lee2010")
+    for spec in (sc.noise_motion, sc.noise_force):
+        x = spec.make().sample(np.random.default_rng(0), 100_000)
+        assert abs(x.mean()) < 0.02 * spec.std          # centred
+        assert x.std() == pytest.approx(spec.std, rel=0.02)
+    assert load_scenario("free").noise_motion.make() is None
