@@ -10,12 +10,13 @@ import csv
 import heapq
 import math
 import re
+from functools import lru_cache
 from dataclasses import dataclass, field, replace
 from pathlib import Path as FsPath
 
 import numpy as np
-from scipy import signal, stats
-from scipy.special import ndtr
+from scipy import signal
+from scipy.special import ndtr, ndtri
 
 from netem.tables import TABLES, table_quantile
 
@@ -206,7 +207,31 @@ def parse_spec(text: "str | Spec | None") -> Spec:
 
 # ---------------------------------------------------------------- delay processes
 
+_ZGRID = np.linspace(-9.0, 9.0, 16385)
+
+
+@lru_cache(maxsize=64)
+def _zgrid_delays(d: DelaySpec) -> np.ndarray:
+    """The law's quantiles at normal scores _ZGRID: scipy's ppf is ~1 µs a value, far too slow per chunk."""
+    return _exact_quantile(d, ndtr(_ZGRID))
+
+
+def quantile_z(d: DelaySpec, z: np.ndarray) -> np.ndarray:
+    """Delay at standard-normal score z (the copula's input); gamma/lognormal interpolated on a fine grid."""
+    if d.dist in ("gamma", "lognormal") and d.jitter > 0:
+        return np.interp(z, _ZGRID, _zgrid_delays(d))
+    return quantile(d, ndtr(z))
+
+
 def quantile(d: DelaySpec, u: np.ndarray) -> np.ndarray:
+    """Delay (s) at marginal quantile u (fast path; see _exact_quantile for the laws)."""
+    u = np.asarray(u, dtype=np.float64)
+    if d.jitter > 0 and d.dist in ("gamma", "lognormal"):
+        return quantile_z(d, ndtri(u))
+    return _exact_quantile(d, u)
+
+
+def _exact_quantile(d: DelaySpec, u: np.ndarray) -> np.ndarray:
     """Delay (s) at marginal quantile u in [0, 1) for law d, clipped at 0 as netem does.
 
     uniform: mean +- jitter (netem's table-less law); normal/pareto/paretonormal:
@@ -221,9 +246,11 @@ def quantile(d: DelaySpec, u: np.ndarray) -> np.ndarray:
     elif d.dist in TABLES:
         v = d.mean + d.jitter * table_quantile(d.dist, u)
     elif d.dist == "gamma":
+        from scipy import stats          # lazy: scipy.stats costs ~1.5 s to import
         theta = d.jitter / math.sqrt(d.shape)
         v = d.mean - d.shape * theta + stats.gamma.ppf(u, d.shape, scale=theta)
     else:  # lognormal
+        from scipy import stats
         s2 = math.log1p((d.jitter / d.mean) ** 2)
         v = stats.lognorm.ppf(u, math.sqrt(s2), scale=d.mean * math.exp(-s2 / 2))
     return np.maximum(v, 0.0)
@@ -273,7 +300,7 @@ class CorrelatedDelay:
     Times before the epoch see d(epoch).
     """
     time_function = True
-    CHUNK = 8192
+    CHUNK = 2048
 
     def __init__(self, d: DelaySpec, rng: np.random.Generator, epoch: float = 0.0):
         self.d, self.rng, self.epoch = d, rng, epoch
@@ -288,7 +315,7 @@ class CorrelatedDelay:
         if not self._chunks:
             z = np.concatenate(([self._z], z[:-1]))
         self._z = float(z[-1])
-        self._chunks.append(quantile(self.d, ndtr(z)).tolist())
+        self._chunks.append(quantile_z(self.d, z).tolist())
 
     def _grid(self, k: int) -> float:
         c, j = divmod(k, self.CHUNK)
@@ -394,6 +421,10 @@ class Path:
         self._counter = 0             # reorder gap counter
         self.last_fate = "forwarded"
         self.counts = {"received": 0, "forwarded": 0, "lost": 0, "queue": 0, "duplicated": 0, "reordered": 0}
+
+    def prefetch(self, t: float) -> None:
+        """Generate the delay process up to t now (the proxy calls it when idle, off the release path)."""
+        self.delay.at(t)
 
     def delay_at(self, t: float) -> float:
         """The delay process's value at t (s), without FIFO/rate effects: for plots."""
