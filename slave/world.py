@@ -249,8 +249,8 @@ class World:
         term; without it a low-passed finite difference of successive commands is used.
         Non-finite targets raise ValueError; unreachable ones are clamped to the
         nearest reachable pose (``WorldState.target_clamped``). The z command may
-        lie below the table (the axis then presses on it); it is clamped to the
-        stroke top 0.2 m and to the quill's low stop.
+        lie below the table (the axis then presses on it with ``k_z`` per metre, at
+        most ``f_z_max``); above the stroke top (0.2 m) it is clamped.
         """
         p, arm, dt = self.params, self.arm, self.dt
         b1, b2, bt = self._b1, self._b2, self._bt
@@ -270,15 +270,14 @@ class World:
             qc1, qc2 = qb
             xd, yd, rolld = xt, yt, rollt
         else:
-            qc, clamped, _, _ = arm._solve((xt, yt, zt, rollt), "nearest", (q1, q2, self._z, self._q4))
+            qc, _, reasons, _ = arm._solve((xt, yt, zt, rollt), "nearest", (q1, q2, self._z, self._q4))
+            clamped = any(r != "z" for r in reasons)
             qc1, qc2 = qc[0], qc[1]
             xd, yd = arm.fk_xy(qc1, qc2)
             rolld = qc1 + qc2 + qc[3]
-        zd = zt
+        zd = zt            # below the table is a press (like beyond the wall): not clamped
         if zd > arm.q_max[2]:
             zd, clamped = arm.q_max[2], True
-        elif zd < p.z_stop_low:
-            zd, clamped = p.z_stop_low, True
         # --- command velocity
         if target_velocity is not None:
             vx, vy, vz = float(target_velocity[0]), float(target_velocity[1]), float(target_velocity[2])
@@ -469,3 +468,67 @@ def _box_verts(center, w, h, angle):
     for dx, dy in ((-w / 2, -h / 2), (w / 2, -h / 2), (w / 2, h / 2), (-w / 2, h / 2)):
         out.append((cx + c * dx - s * dy, cy + s * dx + c * dy))
     return out
+
+
+# ------------------------------------------------------------------ figures
+def _min_jerk(t: float, T: float) -> float:
+    s = min(max(t / T, 0.0), 1.0)
+    return s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
+
+
+def measure(steps: int = 3000, seed: int = 0) -> dict:
+    """The figures quoted in docs/slave.md (simulated time; only ``step_us`` reads a clock).
+
+    - ``step_us``: median / p99 wall time of ``World.step`` in the lee2010 scene while
+      reaching 0.28 -> 0.35 m in 0.5 s and pressing on the wall (free-space and
+      contact steps both counted), and ``step_us_contact``: steps in contact only;
+    - ``push``: steady sensed force vs the force implied by the joint torques,
+      ``-J^-T tau`` (relative error), at y = 0 and y = 0.06;
+    - ``impact``: peak / steady |fx| of that reach, largest one-step change;
+    - ``tracking_mm``: max |error| of a 5 cm minimum-jerk reach in 0.5 s (free scene).
+    """
+    import time
+
+    out = {}
+    w = World("lee2010", seed=seed)
+    dts, dts_c, fx = [], [], []
+    for k in range(steps):
+        t = (k + 1) * w.dt
+        t0 = time.perf_counter_ns()
+        s = w.step((0.28 + 0.07 * _min_jerk(t, 0.5), 0.0, 0.05, 0.0))
+        d = (time.perf_counter_ns() - t0) / 1e3
+        dts.append(d)
+        if s.in_contact:
+            dts_c.append(d)
+        fx.append(-s.force[0])
+    out["step_us"] = {"median": float(np.median(dts)), "p99": float(np.percentile(dts, 99))}
+    out["step_us_contact"] = {"median": float(np.median(dts_c)) if dts_c else None}
+    fx = np.array(fx)
+    steady = float(fx[-500:].mean())
+    out["impact"] = {"steady_N": steady, "peak_N": float(fx.max()),
+                     "peak_over_steady": float(fx.max() / steady),
+                     "max_step_change_N": float(np.abs(np.diff(fx)).max())}
+    push = {}
+    for y in (0.0, 0.06):
+        w = World("lee2010", seed=seed)
+        for k in range(1500):
+            s = w.step((0.28 + 0.07 * _min_jerk((k + 1) * w.dt, 0.5), y, 0.05, 0.0))
+        J = w.arm.jacobian(s.q)[:2, :2]
+        f_tau = -np.linalg.solve(J.T, s.tau[:2])
+        push[f"y={y}"] = {"sensed_N": s.force[:2].tolist(), "from_tau_N": f_tau.tolist(),
+                          "rel_error": float(np.linalg.norm(s.force[:2] - f_tau) / np.linalg.norm(f_tau))}
+    out["push"] = push
+    w = World("free", seed=seed)
+    err = 0.0
+    for k in range(1000):
+        x = 0.28 + 0.05 * _min_jerk((k + 1) * w.dt, 0.5)
+        s = w.step((x, 0.0, 0.05, 0.0))
+        err = max(err, abs(s.tip[0] - x))
+    out["tracking_mm"] = err * 1e3
+    return out
+
+
+if __name__ == "__main__":
+    import json
+
+    print(json.dumps(measure(), indent=2))
