@@ -8,6 +8,7 @@ than real time, so experiments run on it; tests check it agrees with live runs.
 """
 from __future__ import annotations
 
+import dataclasses
 import heapq
 import time
 from dataclasses import dataclass, field
@@ -47,6 +48,8 @@ class OfflineConfig:
 
 def build_cores(cfg: OfflineConfig):
     sc = load_scenario(cfg.scenario)
+    if cfg.duration is not None and cfg.duration > sc.duration:   # unroll the operator's path further
+        sc = dataclasses.replace(sc, duration=float(cfg.duration))
     motion_noise = sc.noise["motion"].make() if cfg.noise else None
     force_noise = sc.noise["force"].make() if cfg.noise else None
     master = MasterCore(sc, MasterConfig(predictor=cfg.master_predictor, particles=cfg.particles,

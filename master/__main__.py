@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import socket
 import sys
@@ -50,6 +51,8 @@ def run(argv=None) -> int:
     sock.setblocking(False)
     link = Link(sock, peer=(host, port), key=key, clock_ns=clock)
     duration = args.duration if args.duration is not None else float(sc.duration)
+    if duration > sc.duration:                       # the operator's path is unrolled to sc.duration
+        sc = dataclasses.replace(sc, duration=duration)
     t0 = clock() / 1e9
     core = MasterCore(sc, MasterConfig(predictor=args.predictor, particles=args.particles, seed=args.seed,
                                        motion_period=1.0 / sc.motion_rate, force_period=1.0 / sc.force_rate,

@@ -135,7 +135,7 @@ class MasterCore:
         ``(sent_pose, true_pose)`` pair due for sending this tick.
         """
         tau = now - self.t0
-        self.device_pos = self.device.clamp(self.operator.position(tau))
+        self.device_pos = self.device.read(self.operator.position(tau))   # clamp + encoder quantisation
         self.pose = np.asarray(self.map.to_slave(self.device_pos), dtype=float)
         self.history.append(now, self.pose[:3])
         motion = None
