@@ -15,7 +15,6 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path as FsPath
 
 import numpy as np
-from scipy import signal
 from scipy.special import ndtr, ndtri
 
 from netem.tables import TABLES, table_quantile
@@ -142,6 +141,8 @@ def parse_spec(text: "str | Spec | None") -> Spec:
             d = replace(d, shape=float(tok))
         elif kw in ("corrtime", "correlation-time"):
             d = replace(d, corrtime=parse_time(nxt("a time, e.g. 'corrtime 50ms'")))
+            if 0 < d.corrtime < 1e-3:
+                raise ValueError("corrtime below 1ms is not supported: use 0 (independent) or >= 1ms")
         elif kw == "trace":
             f = nxt("a CSV file")
             if not FsPath(f).is_file():
@@ -289,6 +290,18 @@ class IidDelay:
         return float(quantile(self.d, np.array([0.5]))[0])
 
 
+def ar1(x: np.ndarray, rho: float, z0: float, block: int = 128) -> np.ndarray:
+    """z[n] = rho*z[n-1] + x[n] from z[-1] = z0, vectorised per block (rho**-block stays small)."""
+    out = np.empty_like(x)
+    k = np.arange(1, block + 1)
+    for a in range(0, x.size, block):
+        xb = x[a:a + block]
+        p = rho ** k[: xb.size]
+        out[a:a + xb.size] = p * (z0 + np.cumsum(xb / p))
+        z0 = out[a + xb.size - 1]
+    return out
+
+
 class CorrelatedDelay:
     """d(t) = Q(Phi(z(t))), z an Ornstein-Uhlenbeck process with correlation exp(-|dt|/corrtime).
 
@@ -304,14 +317,14 @@ class CorrelatedDelay:
 
     def __init__(self, d: DelaySpec, rng: np.random.Generator, epoch: float = 0.0):
         self.d, self.rng, self.epoch = d, rng, epoch
-        self.h = min(1e-3, max(d.corrtime / 50.0, 2e-5))
+        self.h = min(1e-3, d.corrtime / 50.0)
         self.rho = math.exp(-self.h / d.corrtime)
         self._chunks: list[list[float]] = []
         self._z = float(rng.standard_normal())
 
     def _grow(self) -> None:
         eps = self.rng.standard_normal(self.CHUNK)
-        z, _ = signal.lfilter([math.sqrt(1.0 - self.rho ** 2)], [1.0, -self.rho], eps, zi=[self.rho * self._z])
+        z = ar1(eps * math.sqrt(1.0 - self.rho ** 2), self.rho, self._z)
         if not self._chunks:
             z = np.concatenate(([self._z], z[:-1]))
         self._z = float(z[-1])
