@@ -264,3 +264,25 @@ _isfinite = math.isfinite
 def decode(data, key: bytes | Tagger | None = None) -> Message:
     """One-shot decode; for many datagrams keep a :class:`Decoder` (it precomputes the key)."""
     return Decoder(key).decode(data)
+
+
+def bench(number: int = 50_000, repeat: int = 5) -> list[dict]:
+    """Micro-benchmark of encode/decode (µs per call, best of ``repeat``): ``python -m netem.codec``."""
+    import timeit
+    tagger = Tagger(bytes(range(32)))
+    rows = []
+    for key, kname in ((None, "no key"), (tagger, "key")):
+        for n, with_truth in ((3, True), (4, True), (4, False)):
+            m = Message(Kind.FORCE, 1, 1, 10, 20, np.arange(float(n)), np.ones(n) if with_truth else None, 5, 6)
+            d, data = Decoder(key), encode(m, key)
+            enc = min(timeit.repeat(lambda: encode(m, key), number=number, repeat=repeat)) / number * 1e6
+            dec = min(timeit.repeat(lambda: d.decode(data), number=number, repeat=repeat)) / number * 1e6
+            rows.append({"key": kname, "values": n, "truth": with_truth, "bytes": len(data),
+                         "encode_us": enc, "decode_us": dec})
+    return rows
+
+
+if __name__ == "__main__":
+    for r in bench():
+        print(f"{r['key']:6s} {r['values']} values{' + truth' if r['truth'] else '        '} "
+              f"{r['bytes']:4d} B  encode {r['encode_us']:.2f} us  decode {r['decode_us']:.2f} us")

@@ -355,3 +355,38 @@ class Link:
         self._best = best
         self.rtt_ns, self.offset_ns = best
         self.sync_samples += 1
+
+
+def bench(n: int = 20_000) -> list[dict]:
+    """Link.send / Link.receive cost over loopback (127.0.0.1): ``python -m netem.link``."""
+    rows = []
+    for key in (None, bytes(range(32))):
+        a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            a.bind(("127.0.0.1", 0))
+            b.bind(("127.0.0.1", 0))
+            tx, rx = Link(a, peer=b.getsockname(), key=key), Link(b, key=key)
+            v, t = np.arange(3.0), np.ones(3)
+            ts, tr = [], []
+            for i in range(n):
+                t0 = time.perf_counter_ns()
+                tx.send(Kind.FORCE, v, i, truth=t)
+                ts.append(time.perf_counter_ns() - t0)
+                if i % 100 == 99:
+                    t0 = time.perf_counter_ns()
+                    got = rx.receive()
+                    tr.append((time.perf_counter_ns() - t0) / max(1, len(got)))
+            rx.receive()
+            rows.append({"key": key is not None, "send_us": float(np.median(ts)) / 1e3,
+                         "receive_us": float(np.median(tr)) / 1e3, "sent": n, "accepted": rx.accepted})
+        finally:
+            a.close()
+            b.close()
+    return rows
+
+
+if __name__ == "__main__":
+    for r in bench():
+        print(f"{'key   ' if r['key'] else 'no key'} Link.send median {r['send_us']:.1f} us, Link.receive "
+              f"median {r['receive_us']:.1f} us per datagram (batches of 100), accepted {r['accepted']}/{r['sent']}")
