@@ -408,3 +408,71 @@ def run_cli(args: argparse.Namespace) -> int:
     if args.counts:
         Path(args.counts).write_text(json.dumps(counts, indent=2))
     return 0
+
+
+# ---------------------------------------------------------------- bench ----
+
+def bench(duration: float = 5.0, realtime: bool = False, out: str | Path | None = None,
+          seed: int = 0) -> dict[str, Any]:
+    """Publish ``telemetry.fake_signals`` from 3 Telemetry objects into a Recorder
+    over loopback Zenoh (one process), and measure: put() cost on the caller's
+    thread (p50/p99/mean µs), rows/s put, recorder writer throughput
+    (rows / writer seconds) and in vs out.
+
+        python -c "from dashboards.recorder import bench; bench()"              # as fast as possible
+        python -c "from dashboards.recorder import bench; bench(realtime=True)" # paper rates, real time
+    """
+    import socket
+    import tempfile
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        ep = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    tmp = None
+    if out is None:
+        tmp = tempfile.TemporaryDirectory()
+        out = Path(tmp.name) / "bench.rrd"
+    sig = T.fake_signals(duration, seed)
+    rows = sorted(((float(t[i]), p, s, v[i]) for p, d in sig.items() for s, (t, v) in d.items()
+                   for i in range(t.size)), key=lambda r: r[0])
+    rec = Recorder(out, "bench", listen=[ep]).start()
+    tels = {p: T.Telemetry("bench", p, connect=[ep]) for p in sig}
+    for tl in tels.values():
+        tl.wait_connected(10)
+    cost = np.empty(len(rows))
+    clock = time.perf_counter_ns
+    base = time.monotonic()
+    wall0 = time.perf_counter()
+    for k, (t, p, s, v) in enumerate(rows):
+        if realtime:
+            while time.perf_counter() - wall0 < t:
+                time.sleep(2e-4)
+        tl = tels[p]
+        a = clock()
+        tl.put(s, base + t, v)
+        cost[k] = clock() - a
+        if not realtime and k % 5000 == 4999:
+            time.sleep(0.001)
+    put_wall = time.perf_counter() - wall0
+    for tl in tels.values():
+        tl.close()
+    time.sleep(0.5)
+    counts = rec.stop()
+    stats = {p: tl.stats() for p, tl in tels.items()}
+    res = {
+        "rows": len(rows), "duration_s": duration, "realtime": realtime,
+        "put_us_p50": float(np.percentile(cost, 50) / 1e3), "put_us_p99": float(np.percentile(cost, 99) / 1e3),
+        "put_us_mean": float(cost.mean() / 1e3), "put_us_max": float(cost.max() / 1e3),
+        "rows_per_s_put": len(rows) / put_wall,
+        "recorder_in": counts["in"], "recorder_out": counts["out"],
+        "recorder_write_s": counts["write_seconds"],
+        "recorder_rows_per_s": counts["out"] / max(counts["write_seconds"], 1e-9),
+        "dropped": sum(s["dropped"] for s in stats.values()),
+        "published": sum(s["published"] for s in stats.values()),
+        "missing": sum(s["missing"] for s in counts["streams"].values()),
+        "rrd_bytes": Path(out).stat().st_size,
+    }
+    for k, v in res.items():
+        print(f"{k:22s} {v:.2f}" if isinstance(v, float) else f"{k:22s} {v}")
+    if tmp is not None:
+        tmp.cleanup()
+    return res
