@@ -44,7 +44,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--down", metavar="SPEC", help="impairments upstream -> client")
     p.add_argument("--both", metavar="SPEC", help="impairments for both directions (--up/--down extend it)")
     p.add_argument("--preset", choices=sorted(PRESETS),
-                   help="; ".join(f"{n}: {q.spec}" for n, q in PRESETS.items()) + " (specs extend it)")
+                   help="; ".join(f"{n}: {q.spec}" for n, q in PRESETS.items()).replace("%", "%%")
+                   + " (lee2010 is shared; --up/--down/--both extend the preset)")
     p.add_argument("--shared", action="store_true",
                    help="both directions sample one delay process d(t) (needs corrtime or a trace)")
     p.add_argument("--seed", type=int, default=0, help="seed of every random draw (default 0)")
