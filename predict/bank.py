@@ -94,5 +94,16 @@ class PredictorBank:
         for p in self.predictors.values():
             p.reset()
 
+    def warm_up(self, value=None, u=None) -> None:
+        """Exercise every code path once, then reset: JIT compilation and first-call costs
+        happen here, before a 1 kHz loop starts, not on its first samples."""
+        y = np.zeros(self.dim) if value is None else np.asarray(value, dtype=float)
+        u0 = np.zeros(self.dim) if u is None else u
+        for i in range(3):
+            self.observe(i * 1e-3, y, u=u0)
+        self.predict_all(0.2, u=u0)
+        self.reset()
+        self.accepted = self.ignored = 0
+
     def diagnostics(self, name: str) -> dict:
         return self.predictors[name].diagnostics()

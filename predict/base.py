@@ -26,6 +26,8 @@ class Predictor:
         self._reset_state()
 
     def _vec(self, value, what):
+        if self.dim == 1 and type(value) is float:          # hot path of 1-D loops
+            return np.array((value,))
         a = np.asarray(value, dtype=float).reshape(-1)
         if a.shape[0] != self.dim:
             raise ValueError(f"{what} has {a.shape[0]} values, the predictor has dim={self.dim}")
@@ -36,7 +38,8 @@ class Predictor:
         t = float(sample_time)
         y = self._vec(value, "value")
         uu = None if u is None else self._vec(u, "u")
-        if not (math.isfinite(t) and np.isfinite(y).all() and (uu is None or np.isfinite(uu).all())):
+        if not (math.isfinite(t) and all(map(math.isfinite, y.tolist()))
+                and (uu is None or all(map(math.isfinite, uu.tolist())))):
             self._counts["nonfinite"] += 1
             return False
         last = self.last_sample_time

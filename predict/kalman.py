@@ -22,15 +22,25 @@ class ExtendedKalmanFilter(Predictor):
         self.model = model
         super().__init__(model.dim)
 
+    def _fast_off(self):
+        """Use the generic numpy path (what the fused kernel is checked against)."""
+        self._fast = False
+        return self
+
     def _reset_state(self):
         self.x = self.P = None
         self.updates = 0
+        self._fast = hasattr(self.model, "ekf_step")
 
     def _first(self, t, y, u):
         self.x, self.P = self.model.prior(y, u)
 
     def _update(self, dt, y, u):
         m = self.model
+        if self._fast:
+            m.ekf_step(self.x, self.P, dt, y, u)
+            self.updates += 1
+            return
         F = m.jac_f(self.x, dt, u)
         x = m.mean(self.x, dt, u)
         P = F @ self.P @ np.swapaxes(F, -1, -2) + m.cov_q(self.x, dt)
@@ -44,6 +54,10 @@ class ExtendedKalmanFilter(Predictor):
         self.updates += 1
 
     def _predict(self, tau, u):
+        if self._fast:
+            out = np.empty(self.dim)
+            self.model.ekf_predict(self.x, tau, u, out)
+            return out
         return self.model.output(self.model.mean(self.x, tau, u), u)
 
     def _diag(self):

@@ -18,6 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import gammaln
 
+from . import _kernels as K
+
 __all__ = ["GaussianNoise", "GammaNoise", "Model", "MotionModel", "ForceModel", "ContactModel",
            "make_model", "MODELS"]
 
@@ -50,6 +52,11 @@ class GaussianNoise:
 
     def logpdf(self, x):
         return -0.5 * (np.asarray(x) / self.sigma) ** 2 - math.log(self.sigma * math.sqrt(2 * math.pi))
+
+    def code(self, n=1.0):
+        """Kernel code of the n-step sum (see _kernels)."""
+        sd = self.sigma * math.sqrt(max(n, 0.0))
+        return np.array([0.0, sd, 0.0, 0.0, math.log(sd * math.sqrt(2 * math.pi)) if sd > 0 else 0.0])
 
 
 @dataclass(frozen=True)
@@ -99,6 +106,12 @@ class GammaNoise:
         with np.errstate(divide="ignore", invalid="ignore"):
             lp = (a - 1) * np.log(np.where(z > 0, z, 1.0)) - z / th - a * math.log(th) - gammaln(a)
         return np.where(z > 0, lp, -np.inf)
+
+    def code(self, n=1.0):
+        """Kernel code of the n-step sum Gamma(n*shape, scale) (see _kernels)."""
+        a = n * self.shape
+        lc = a * math.log(self.scale) + math.lgamma(a) if a > 0 else 0.0
+        return np.array([1.0, a, self.scale, n * self.offset, lc])
 
 
 def _noise(law, default_sigma: float):
@@ -166,6 +179,10 @@ class MotionModel(Model):
         self.state_noise = state_noise
         self.bin_size = np.asarray(bin_size, dtype=float)
         self._cache_dt = None
+        self._obs = self.obs_noise.code()
+        self._sgn = np.ones(self.dim)
+        self._hg = np.zeros(self.dim)
+        self.eps = 1.0
 
     def _mats(self, dt):
         """(F, Q, L): transition, process covariance, Cholesky factor, cached for repeated dt."""
@@ -180,7 +197,10 @@ class MotionModel(Model):
             if self.state_noise is not None:
                 Q = Q.copy()
                 Q[0, 0] += (dt / self.step) * self.state_noise.var
-            self._cache_dt, self._cache = dt, (F, Q, (l00, l10, l11))
+                lev = self.state_noise.code(dt / self.step)
+            else:
+                lev = np.array([-1.0, 0, 0, 0, 0])
+            self._cache_dt, self._cache = dt, (F, Q, np.array([l00, l10, l11]), lev)
         return self._cache
 
     def _levy_mean(self, dt):
@@ -203,23 +223,63 @@ class MotionModel(Model):
         P[:, 1, 1] = self.v0 ** 2
         return x, P
 
+    def _draws(self, rng, dt, shape, extra=0):
+        """Bulk draws for one transition: 2 normals per state row (+ extra), Levy jumps or empty."""
+        n = 1
+        for d in shape:
+            n *= d
+        Z = rng.standard_normal(2 * n + extra)
+        if self.state_noise is None or dt <= 0:
+            return Z, _EMPTY
+        return Z, np.ascontiguousarray(self.state_noise.sample_sum(rng, dt / self.step, n), dtype=float)
+
     def sample(self, rng, X, dt, u=None):
-        _, _, (l00, l10, l11) = self._mats(dt)
-        z = rng.standard_normal((2,) + X.shape[:-1])
-        out = np.empty_like(X)
-        out[..., 0] = X[..., 0] + dt * X[..., 1] + l00 * z[0]
-        out[..., 1] = X[..., 1] + l10 * z[0] + l11 * z[1]
-        if self.state_noise is not None:
-            out[..., 0] += self.state_noise.sample_sum(rng, dt / self.step, X.shape[:-1])
+        _, _, L, _ = self._mats(dt)
+        out = np.array(X, dtype=float, order="C")
+        Z, J = self._draws(rng, dt, out.shape[:-1])
+        K.cv_sample(out.reshape(-1, self.dim, 2), dt, L, Z, J)
         return out
+
+    def loglik(self, X, y, u=None):
+        lw = np.zeros(X.shape[:2])
+        K.cv_loglik(np.ascontiguousarray(X), y, lw, self._obs, self._sgn, self._hg, self.eps)
+        return lw
+
+    def output(self, X, u=None):
+        S = np.ascontiguousarray(X[..., 0], dtype=float)
+        out = np.empty_like(S)
+        K.cv_output(S.reshape(-1, self.dim), self._sgn, self._hg, self.eps, out.reshape(-1, self.dim))
+        return out
+
+    def jac_h(self, x, u=None):
+        S = np.ascontiguousarray(x[..., 0], dtype=float)
+        d = np.empty_like(S)
+        K.cv_output_d(S.reshape(-1, self.dim), self._sgn, self._hg, self.eps, d.reshape(-1, self.dim))
+        H = np.zeros(x.shape)
+        H[..., 0] = d
+        return H
+
+    # fused fast paths (ParticleFilter / ExtendedKalmanFilter use them when present)
+    def fused_step(self, rng, X, lw, w, ess, dt, y, u, thr):
+        L = self._mats(dt)[2]
+        Z, J = self._draws(rng, dt, X.shape[:2])
+        return K.cv_pf_step(X, lw, w, ess, dt, y, L, Z, J, self._obs, self._sgn, self._hg, self.eps, thr)
+
+    def fused_predict(self, X, w, tau, u, out):
+        K.cv_predict(X, w, tau, self._levy_mean(tau), self._sgn, self._hg, self.eps, out)
+
+    def ekf_step(self, x, P, dt, y, u):
+        lvar = 0.0 if self.state_noise is None else (dt / self.step) * self.state_noise.var
+        K.ekf2_step(x, P, dt, y, self.q, lvar, self._levy_mean(dt), self.obs_var, self.obs_mean,
+                    self._sgn, self._hg, self.eps)
+
+    def ekf_predict(self, x, tau, u, out):
+        K.ekf2_predict(x, tau, self._levy_mean(tau), self._sgn, self._hg, self.eps, out)
 
     def mean(self, X, dt, u=None):
         out = X.copy()
         out[..., 0] += dt * X[..., 1] + self._levy_mean(dt)
         return out
-
-    def output(self, X, u=None):
-        return X[..., 0]
 
     def jac_f(self, x, dt, u=None):
         return np.broadcast_to(self._mats(dt)[0], x.shape[:-1] + (2, 2))
@@ -227,10 +287,6 @@ class MotionModel(Model):
     def cov_q(self, x, dt):
         return np.broadcast_to(self._mats(dt)[1], x.shape[:-1] + (2, 2))
 
-    def jac_h(self, x, u=None):
-        H = np.zeros(x.shape)
-        H[..., 0] = 1.0
-        return H
 
 
 # --------------------------------------------------------------------------- one-sided force
@@ -256,23 +312,11 @@ class ForceModel(MotionModel):
         if not eps > 0:
             raise ValueError(f"eps must be > 0, got {eps}")
         self.side, self.eps = side, float(eps)
-        self._hinge = side != 0
-        self._sgn = np.where(self._hinge, side, 1.0)
+        self._hg = (side != 0).astype(float)
+        self._sgn = np.where(side != 0, side, 1.0)
 
     def _signal_init(self, y):
         return self._sgn * (np.asarray(y, dtype=float) - self.obs_mean)
-
-    def output(self, X, u=None):
-        s = X[..., 0]
-        soft = self.eps * np.logaddexp(0.0, s / self.eps)
-        return self._sgn * np.where(self._hinge, soft, s)
-
-    def jac_h(self, x, u=None):
-        s = x[..., 0]
-        H = np.zeros(x.shape)
-        sig = 0.5 * (1.0 + np.tanh(0.5 * s / self.eps))       # d softplus = logistic, overflow-free
-        H[..., 0] = self._sgn * np.where(self._hinge, sig, 1.0)
-        return H
 
     def linear_surrogate(self):
         return MotionModel(self.dim, q=self.q, obs_noise=self.obs_noise, state_noise=self.state_noise,
@@ -308,6 +352,7 @@ class ContactModel(Model):
         self.flip_rate, self.c_range, self.b0, self.eps = float(flip_rate), float(c_range), float(b0), float(eps)
         self.logk_range = (math.log(k_min), math.log(k_max))
         self.bin_size = np.asarray(bin_size, dtype=float)
+        self._obs = self.obs_noise.code()
 
     def init(self, rng, n, y, u=None):
         u = self._u(u)
@@ -323,26 +368,41 @@ class ContactModel(Model):
             raise ValueError("model 'contact' needs u (the receiver's own position, one value per axis)")
         return u
 
+    def _walk(self, dt):
+        return np.sqrt(self.q * dt), -math.expm1(-self.flip_rate * dt)
+
     def sample(self, rng, X, dt, u=None):
-        out = X.copy()
-        shape = X.shape[:-1]
-        out[..., 1:] += np.sqrt(self.q * dt) * rng.standard_normal(shape + (3,))
-        if self.flip_rate > 0:
-            p = -math.expm1(-self.flip_rate * dt)
-            flip = rng.random(shape) < p
-            if flip.any():
-                out[..., 0][flip] = rng.integers(-1, 2, int(flip.sum()))
+        out = np.array(X, dtype=float, order="C")
+        n = out.size // 4
+        K.contact_sample(out.reshape(-1, self.dim, 4), *self._walk(dt), rng.standard_normal(3 * n), rng.random(n))
         return out
 
     def mean(self, X, dt, u=None):
         return X                     # random walks: the mean parameter stays where it is
 
     def output(self, X, u=None):
-        u = self._u(u)
-        side = X[..., 0]
-        pen = side * (u - X[..., 1]) / self.eps
-        return X[..., 3] - side * np.exp(X[..., 2]) * self.eps * np.logaddexp(0.0, pen)
+        X = np.ascontiguousarray(X, dtype=float)
+        flat = X.reshape(-1, self.dim, 4)
+        out = np.empty(flat.shape[:2])
+        K.contact_output(flat, np.asarray(self._u(u), dtype=float), self.eps, out)
+        return out.reshape(X.shape[:-1])
 
+    def loglik(self, X, y, u=None):
+        lw = np.zeros(X.shape[:2])
+        K.contact_loglik(np.ascontiguousarray(X), y, self._u(u), lw, self._obs, self.eps)
+        return lw
+
+    def fused_step(self, rng, X, lw, w, ess, dt, y, u, thr):
+        sq, pflip = self._walk(dt)
+        n = X.shape[0] * self.dim
+        return K.contact_pf_step(X, lw, w, ess, y, self._u(u), sq, pflip, rng.standard_normal(3 * n),
+                                 rng.random(n), self._obs, self.eps, thr)
+
+    def fused_predict(self, X, w, tau, u, out):
+        K.contact_predict(X, w, self._u(u), self.eps, out)
+
+
+_EMPTY = np.empty(0)
 
 MODELS = {"motion": MotionModel, "force": ForceModel, "contact": ContactModel}
 

@@ -6,6 +6,7 @@ import math
 import numpy as np
 from scipy.stats import norm
 
+from . import _kernels as K
 from .base import Predictor
 from .models import Model
 from .resample import RESAMPLERS, iid, kld_bound
@@ -55,6 +56,9 @@ class ParticleFilter(Predictor):
         self.ess = np.full(self.dim, float(self.n0))
         self.resamples = 0
         self.reinits = 0
+        self._use_fast = self._fast()
+        self._buf = self._idx = None
+        self._out = np.empty(self.dim)
 
     @property
     def n(self) -> int:
@@ -70,14 +74,29 @@ class ParticleFilter(Predictor):
         self.w = np.full((n, self.dim), 1.0 / n)
         self.ess = np.full(self.dim, float(n))
 
+    def _fast(self):
+        return (hasattr(self.model, "fused_step") and self.resampler_name == "systematic"
+                and not self.adaptive)
+
     def _update(self, dt, y, u):
+        if self._use_fast:
+            n = self.X.shape[0]
+            if self._buf is None or self._buf.shape[0] != n:
+                self._buf = np.empty((n, self.X.shape[2]))
+                self._idx = np.empty(n, dtype=np.intp)
+            r = self.model.fused_step(self.rng, self.X, self.logw, self.w, self.ess, dt, y, u, self.ess_threshold)
+            if r < 0:
+                self._reinit(y, u)
+            elif r:
+                self.resamples += 1
+                K.resample_low(self.rng.random(r), self.X, self.logw, self.w, self.ess, self.ess_threshold,
+                               self._buf, self._idx)
+            return
         X = self.model.sample(self.rng, self.X, dt, u)
         lw = self.logw + self.model.loglik(X, y, u)
         m = lw.max(axis=0)
         if not np.all(np.isfinite(m)):          # no particle can explain y: start again from it
-            self.reinits += 1
-            self.X = self.model.init(self.rng, self.X.shape[0], y, u)
-            self._set_uniform()
+            self._reinit(y, u)
             return
         w = np.exp(lw - m)
         s = w.sum(axis=0)
@@ -88,6 +107,11 @@ class ParticleFilter(Predictor):
         low = self.ess < self.ess_threshold * X.shape[0]
         if low.any():
             self._resample_axes(low)
+
+    def _reinit(self, y, u):
+        self.reinits += 1
+        self.X = self.model.init(self.rng, self.X.shape[0], y, u)
+        self._set_uniform()
 
     def _resample_axes(self, low):
         self.resamples += 1
@@ -120,6 +144,9 @@ class ParticleFilter(Predictor):
         self._set_uniform()
 
     def _predict(self, tau, u):
+        if self._use_fast:
+            self.model.fused_predict(self.X, self.w, tau, u, self._out)
+            return self._out.copy()
         out = self.model.output(self.model.mean(self.X, tau, u), u)
         return np.einsum("ij,ij->j", self.w, out)
 

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import _kernels as K
+
 
 def _search(W, u):
     """Inverse-CDF lookup for every column at once (columns offset by 1 so one searchsorted does all)."""
@@ -31,8 +33,14 @@ def iid(rng, W, m=None):
 
 
 def systematic(rng, W, m=None):
+    """One offset per column; the same kernel the fused PF step uses."""
     m = W.shape[0] if m is None else m
-    return _search(W, (rng.random(W.shape[1]) + np.arange(m)[:, None]) / m)
+    W = np.ascontiguousarray(W, dtype=float)
+    u = rng.random(W.shape[1])
+    out = np.empty((W.shape[1], m), dtype=np.intp)
+    for c in range(W.shape[1]):
+        K.systematic_column(u[c], W, c, m, out[c])
+    return out.T
 
 
 def stratified(rng, W, m=None):

@@ -1,0 +1,293 @@
+"""numba kernels of the built-in models and the fused PF/EKF steps (one compiled call per observe).
+
+At N=200 a numpy PF step is call overhead (~17 calls); fusing sample, weight,
+normalise and systematic resampling into one call removes it.  Random numbers are
+drawn by the caller's numpy Generator in one bulk call into a buffer (numba's
+per-draw Generator calls cost ~30 ns each, numpy's bulk draws 5-15 ns), so each
+filter keeps its own explicit, seeded stream.  The model methods in
+models.py call these same kernels, so there is one implementation of each equation.
+Noise laws are passed as a code array (kind, a, b, offset, log-normaliser):
+kind -1 none, 0 Gaussian (a = sd), 1 Gamma (a = shape, b = scale).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+NEG_INF = -math.inf
+
+
+@njit(cache=True, inline="always")
+def softplus(z):
+    if z > 35.0:
+        return z
+    if z < -35.0:
+        return math.exp(z)
+    return math.log1p(math.exp(z))
+
+
+@njit(cache=True, inline="always")
+def logistic(z):
+    return 0.5 * (1.0 + math.tanh(0.5 * z))
+
+
+@njit(cache=True, inline="always")
+def noise_logpdf(x, nz):
+    if nz[0] == 0.0:
+        r = x / nz[1]
+        return -0.5 * r * r - nz[4]
+    z = x + nz[3]
+    if z <= 0.0:
+        return NEG_INF
+    return (nz[1] - 1.0) * math.log(z) - z / nz[2] - nz[4]
+
+
+@njit(cache=True, inline="always")
+def hinge(s, sgn, hg, eps):
+    if hg == 0.0:
+        return sgn * s
+    return sgn * eps * softplus(s / eps)
+
+
+@njit(cache=True, inline="always")
+def hinge_d(s, sgn, hg, eps):
+    if hg == 0.0:
+        return sgn
+    return sgn * logistic(s / eps)
+
+
+# ----------------------------------------------------------------- constant velocity (+ hinge output)
+@njit(cache=True)
+def cv_sample(X, dt, L, Z, jumps):
+    """In place: p += v dt + L00 z0 + jump, v += L10 z0 + L11 z1 (closed form for any dt).
+
+    Z: >= 2*N*A standard normals; jumps: N*A Levy increments of p, or empty.
+    """
+    N, A, _ = X.shape
+    has_j = jumps.shape[0] > 0
+    for i in range(N):
+        for a in range(A):
+            j = i * A + a
+            z0 = Z[2 * j]
+            v = X[i, a, 1]
+            X[i, a, 0] += dt * v + L[0] * z0
+            if has_j:
+                X[i, a, 0] += jumps[j]
+            X[i, a, 1] = v + L[1] * z0 + L[2] * Z[2 * j + 1]
+
+
+@njit(cache=True)
+def cv_loglik(X, y, lw, obs, sgn, hg, eps):
+    N, A, _ = X.shape
+    for i in range(N):
+        for a in range(A):
+            lw[i, a] += noise_logpdf(y[a] - hinge(X[i, a, 0], sgn[a], hg[a], eps), obs)
+
+
+@njit(cache=True)
+def cv_output(S, sgn, hg, eps, out):
+    """S, out: (M, A) latent signal -> output."""
+    M, A = S.shape
+    for i in range(M):
+        for a in range(A):
+            out[i, a] = hinge(S[i, a], sgn[a], hg[a], eps)
+
+
+@njit(cache=True)
+def cv_output_d(S, sgn, hg, eps, out):
+    M, A = S.shape
+    for i in range(M):
+        for a in range(A):
+            out[i, a] = hinge_d(S[i, a], sgn[a], hg[a], eps)
+
+
+@njit(cache=True)
+def cv_predict(X, w, tau, lmean, sgn, hg, eps, out):
+    N, A, _ = X.shape
+    for a in range(A):
+        acc = 0.0
+        for i in range(N):
+            acc += w[i, a] * hinge(X[i, a, 0] + tau * X[i, a, 1] + lmean, sgn[a], hg[a], eps)
+        out[a] = acc
+
+
+@njit(cache=True)
+def ekf2_step(x, P, dt, y, q, lvar, lmean, obs_var, obs_mean, sgn, hg, eps):
+    """EKF for CV state (p, v) per axis with output hinge(p): analytic F, Q(dt), H."""
+    A = x.shape[0]
+    for a in range(A):
+        p = x[a, 0] + dt * x[a, 1] + lmean
+        v = x[a, 1]
+        p00 = P[a, 0, 0] + 2 * dt * P[a, 0, 1] + dt * dt * P[a, 1, 1] + q * dt ** 3 / 3 + lvar
+        p01 = P[a, 0, 1] + dt * P[a, 1, 1] + q * dt * dt / 2
+        p11 = P[a, 1, 1] + q * dt
+        h0 = hinge_d(p, sgn[a], hg[a], eps)
+        S = h0 * h0 * p00 + obs_var
+        k0 = p00 * h0 / S
+        k1 = p01 * h0 / S
+        r = y[a] - hinge(p, sgn[a], hg[a], eps) - obs_mean
+        x[a, 0] = p + k0 * r
+        x[a, 1] = v + k1 * r
+        P[a, 0, 0] = p00 - k0 * k0 * S
+        P[a, 0, 1] = P[a, 1, 0] = p01 - k0 * k1 * S
+        P[a, 1, 1] = p11 - k1 * k1 * S
+
+
+@njit(cache=True)
+def ekf2_predict(x, tau, lmean, sgn, hg, eps, out):
+    for a in range(x.shape[0]):
+        out[a] = hinge(x[a, 0] + tau * x[a, 1] + lmean, sgn[a], hg[a], eps)
+
+
+# ----------------------------------------------------------------- input-aware contact
+@njit(cache=True, inline="always")
+def contact_force(side, c, logk, b, u, eps):
+    if side == 0.0:
+        return b
+    return b - side * math.exp(logk) * eps * softplus(side * (u - c) / eps)
+
+
+@njit(cache=True)
+def contact_sample(X, sq, pflip, Z, U):
+    """In place: Gaussian random walks (Z: >= 3*N*A normals); side redrawn where U < pflip.
+
+    U/pflip is uniform given U < pflip, so the same uniform picks the new side.
+    """
+    N, A, _ = X.shape
+    for i in range(N):
+        for a in range(A):
+            j = i * A + a
+            X[i, a, 1] += sq[0] * Z[3 * j]
+            X[i, a, 2] += sq[1] * Z[3 * j + 1]
+            X[i, a, 3] += sq[2] * Z[3 * j + 2]
+            if U[j] < pflip:
+                X[i, a, 0] = min(float(int(U[j] / pflip * 3.0)), 2.0) - 1.0
+
+
+@njit(cache=True)
+def contact_output(X, u, eps, out):
+    N, A, _ = X.shape
+    for i in range(N):
+        for a in range(A):
+            out[i, a] = contact_force(X[i, a, 0], X[i, a, 1], X[i, a, 2], X[i, a, 3], u[a], eps)
+
+
+@njit(cache=True)
+def contact_loglik(X, y, u, lw, obs, eps):
+    N, A, _ = X.shape
+    for i in range(N):
+        for a in range(A):
+            lw[i, a] += noise_logpdf(y[a] - contact_force(X[i, a, 0], X[i, a, 1], X[i, a, 2], X[i, a, 3],
+                                                          u[a], eps), obs)
+
+
+@njit(cache=True)
+def contact_predict(X, w, u, eps, out):
+    N, A, _ = X.shape
+    for a in range(A):
+        acc = 0.0
+        for i in range(N):
+            acc += w[i, a] * contact_force(X[i, a, 0], X[i, a, 1], X[i, a, 2], X[i, a, 3], u[a], eps)
+        out[a] = acc
+
+
+# ----------------------------------------------------------------- weights and resampling
+@njit(cache=True)
+def normalise(lw, w, ess):
+    """Log weights -> normalised log and linear weights, ESS per axis; False if an axis has no finite weight."""
+    N, A = lw.shape
+    for a in range(A):
+        m = NEG_INF
+        for i in range(N):
+            if lw[i, a] > m:
+                m = lw[i, a]
+        if not (m > NEG_INF) or not math.isfinite(m):
+            return False
+        s = 0.0
+        for i in range(N):
+            e = math.exp(lw[i, a] - m)
+            w[i, a] = e
+            s += e
+        ls = m + math.log(s)
+        s2 = 0.0
+        for i in range(N):
+            w[i, a] /= s
+            lw[i, a] -= ls
+            s2 += w[i, a] * w[i, a]
+        ess[a] = 1.0 / s2
+    return True
+
+
+@njit(cache=True)
+def systematic_column(u0, w, a, m, idx):
+    """idx[:m] = systematic draws (offset u0 in [0,1)) from column a of w."""
+    N = w.shape[0]
+    tot = 0.0
+    for i in range(N):
+        tot += w[i, a]
+    j = 0
+    c = w[0, a] / tot
+    for i in range(m):
+        t = (u0 + i) / m
+        while c < t and j < N - 1:
+            j += 1
+            c += w[j, a] / tot
+        idx[i] = j
+
+
+@njit(cache=True)
+def resample_low(uoff, X, lw, w, ess, thr, buf, idx):
+    """Systematic resampling of the axes whose ESS < thr * N, in place; returns how many.
+
+    uoff: one uniform offset per low axis, in axis order (drawn only when needed).
+    """
+    N, A, K = X.shape
+    count = 0
+    lu = -math.log(N)
+    for a in range(A):
+        if ess[a] >= thr * N:
+            continue
+        count += 1
+        systematic_column(uoff[count - 1], w, a, N, idx)
+        for i in range(N):
+            for k in range(K):
+                buf[i, k] = X[idx[i], a, k]
+        for i in range(N):
+            for k in range(K):
+                X[i, a, k] = buf[i, k]
+            w[i, a] = 1.0 / N
+            lw[i, a] = lu
+        ess[a] = N
+    return count
+
+
+@njit(cache=True)
+def n_low(ess, thr, N):
+    c = 0
+    for a in range(ess.shape[0]):
+        if ess[a] < thr * N:
+            c += 1
+    return c
+
+
+@njit(cache=True)
+def cv_pf_step(X, lw, w, ess, dt, y, L, Z, jumps, obs, sgn, hg, eps, thr):
+    """One fused observe: sample over dt, weight, normalise; returns the number of axes
+    whose ESS < thr*N (the caller then draws their offsets and calls resample_low), -1 = degenerate."""
+    cv_sample(X, dt, L, Z, jumps)
+    cv_loglik(X, y, lw, obs, sgn, hg, eps)
+    if not normalise(lw, w, ess):
+        return -1
+    return n_low(ess, thr, X.shape[0])
+
+
+@njit(cache=True)
+def contact_pf_step(X, lw, w, ess, y, u, sq, pflip, Z, U, obs, eps, thr):
+    """Fused observe for the contact model (as cv_pf_step); Z: 3*N*A normals, U: N*A uniforms."""
+    contact_sample(X, sq, pflip, Z, U)
+    contact_loglik(X, y, u, lw, obs, eps)
+    if not normalise(lw, w, ess):
+        return -1
+    return n_low(ess, thr, X.shape[0])

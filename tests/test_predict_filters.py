@@ -1,0 +1,187 @@
+"""Predictor protocol, PF correctness (log weights, resamplers, KLD) and quality against exact solutions."""
+import math
+
+import numpy as np
+import pytest
+
+import predict
+from predict import resample
+from predict.models import GammaNoise
+
+
+@pytest.mark.parametrize("kind", predict.FILTERS)
+def test_protocol_ordering_and_counters(kind):
+    p = predict.make(kind, model="motion", dim=2, seed=0)
+    assert p.last_sample_time is None and np.isnan(p.predict(1.0)).all()
+    assert p.observe(0.00, [0.1, 0.2]) and p.observe(0.02, [0.1, 0.2])
+    assert not p.observe(0.01, [9.0, 9.0])          # older: ignored, must not corrupt
+    assert not p.observe(0.02, [9.0, 9.0])          # duplicate
+    assert not p.observe(0.03, [np.nan, 0.0])
+    d = p.diagnostics()
+    assert (d["observed"], d["out_of_order"], d["duplicates"], d["nonfinite"]) == (2, 1, 1, 1)
+    assert {"n_particles", "ess", "resamples"} <= d.keys()
+    assert p.last_sample_time == 0.02
+    y = p.predict(0.05)
+    assert y.shape == (2,) and np.all(np.abs(y - [0.1, 0.2]) < 0.01)
+    with pytest.raises(ValueError, match="dim=2"):
+        p.observe(0.04, [1.0, 2.0, 3.0])
+    p.reset()
+    assert p.last_sample_time is None and p.diagnostics()["observed"] == 0
+
+
+@pytest.mark.parametrize("kind", ["pf", "kf", "ekf"])
+def test_predict_does_not_mutate_state(kind):
+    p = predict.make(kind, model="force", side=-1, seed=3)
+    rng = np.random.default_rng(0)
+    for k in range(50):
+        p.observe(k * 1e-3, [-2.0 + 0.1 * rng.standard_normal()])
+    a = p.predict(0.2)
+    for _ in range(100):
+        p.predict(0.1 + rng.random())
+    assert np.array_equal(a, p.predict(0.2))
+    q = predict.make(kind, model="force", side=-1, seed=3)
+    rng = np.random.default_rng(0)
+    for k in range(50):
+        q.observe(k * 1e-3, [-2.0 + 0.1 * rng.standard_normal()])
+    p.observe(0.05, [-2.0]); q.observe(0.05, [-2.0])
+    assert np.array_equal(p.predict(0.2), q.predict(0.2))          # same seed, same answers
+
+
+def test_log_weights_survive_a_60_sigma_outlier():
+    p = predict.make("pf", model="motion", sigma=1e-3, seed=0)
+    for k in range(20):
+        p.observe(k * 0.02, 0.0)
+    p.observe(0.4, 0.06)                                  # 60 sigma
+    assert np.isfinite(p.predict(0.45)).all() and np.isfinite(p.w).all()
+    assert p.w.sum() == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("name", sorted(resample.RESAMPLERS))
+def test_resamplers_are_unbiased(name):
+    """Mean copies of each particle over many draws = N w (the residual one included)."""
+    rng = np.random.default_rng(5)
+    w = rng.dirichlet(np.full(10, 0.7))
+    W = np.stack([w, w[::-1]], axis=1)
+    reps = 4000
+    counts = np.zeros((10, 2))
+    for _ in range(reps):
+        idx = resample.RESAMPLERS[name](rng, W)
+        for c in range(2):
+            counts[:, c] += np.bincount(idx[:, c], minlength=10)
+    mean = counts / reps
+    se = np.sqrt(10 * W * (1 - W) / reps) + 1e-3          # multinomial bound (others are tighter)
+    assert np.all(np.abs(mean - 10 * W) < 5 * se)
+
+
+def test_resample_only_when_ess_low_and_kld_adapts():
+    p = predict.make("pf", model="motion", sigma=0.05, q=1e-4, seed=0)    # broad likelihood: ESS stays high
+    for k in range(30):
+        p.observe(k * 0.02, 0.0)
+    assert p.diagnostics()["resamples"] < 5
+    kl = predict.make("pf", model="motion", particles="kld", kld_min=30, kld_max=3000, seed=0)
+    ns = []
+    for k in range(60):
+        kl.observe(k * 0.02, 0.001 * math.sin(k / 5))
+        ns.append(kl.diagnostics()["n_particles"])
+    assert ns[0] == 3000 and 30 <= min(ns) < 1000 and kl.diagnostics()["resamples"] > 0
+
+
+def _lg_run(kind, n=20_000, steps=60, seed=0, delay=5):
+    rng = np.random.default_rng(11)
+    m = dict(q=4.0, sigma=2e-3)
+    p = predict.make(kind, model="motion", particles=n, seed=seed, **m)
+    x, v, est = 0.0, 0.1, []
+    dt = 0.02
+    for k in range(steps):
+        v += rng.normal(0, math.sqrt(4.0 * dt))
+        x += v * dt
+        p.observe(k * dt, x + rng.normal(0, 2e-3))
+        est.append(p.predict(k * dt + delay * 0.001)[0])
+    return np.array(est), p
+
+
+def test_pf_matches_exact_kf_on_linear_gaussian():
+    pf, _ = _lg_run("pf")
+    kf, k = _lg_run("kf")
+    sd = math.sqrt(k.P[0, 0, 0])                              # steady-state posterior sd of position
+    err = (pf - kf)[10:] / sd
+    assert np.sqrt(np.mean(err ** 2)) < 0.1                    # MC error of N=20k is ~0.02 sd
+    hold, _ = _lg_run("hold")
+    assert np.sqrt(np.mean(((hold - kf)[10:] / sd) ** 2)) > 1.0   # the bound is not vacuous
+
+
+def test_fused_kernel_equals_generic_path():
+    """The numba-fused observe and the model-method path give identical numbers (1-D, same draws)."""
+    a = predict.make("pf", model="force", side=-1, seed=4)
+    b = predict.make("pf", model="force", side=-1, seed=4)
+    b._use_fast = False
+    rng = np.random.default_rng(1)
+    for k in range(200):
+        y = [-max(0.0, math.sin(k / 30)) * 3 + 0.3 * rng.standard_normal()]
+        a.observe(k * 1e-3, y); b.observe(k * 1e-3, y)
+    assert np.allclose(a.predict(0.25), b.predict(0.25), rtol=1e-9, atol=1e-12)
+    assert a.diagnostics()["resamples"] == b.diagnostics()["resamples"] > 0
+    e1 = predict.make("ekf", model="force", side=-1, dim=2)
+    e2 = predict.make("ekf", model="force", side=-1, dim=2)._fast_off()
+    for k in range(200):
+        y = [-max(0.0, math.sin(k / 30)) * 3, math.cos(k / 20)]
+        e1.observe(k * 1e-3, y); e2.observe(k * 1e-3, y)
+    assert np.allclose(e1.predict(0.3), e2.predict(0.3), rtol=1e-9) and np.allclose(e1.P, e2.P, rtol=1e-8)
+
+
+def _contact_stream(seed=3, delay=100):
+    rng = np.random.default_rng(seed)
+    t = np.arange(0, 4, 1e-3)
+    u = 0.315 + 0.035 * np.sin(2 * np.pi * 0.8 * t) + 0.005 * np.sin(2 * np.pi * 2.3 * t)
+    f = -300 * np.maximum(u - 0.335, 0)
+    return t, u, f, f + GammaNoise(2, 1 / 3).sample(rng, t.size), delay
+
+
+def _run(p, t, y, delay, u=None):
+    out = np.empty(t.size)
+    for i in range(t.size):
+        j = i - delay
+        if j >= 0:
+            p.observe(t[j], y[j], None if u is None else u[j])
+        out[i] = p.predict(t[i], None if u is None else u[i])[0]
+    return out
+
+
+def test_contact_pf_beats_hold_last_by_far():
+    t, u, f, y, d = _contact_stream()
+    pf = _run(predict.make("pf", model="contact", seed=0), t, y, d, u)
+    hold = _run(predict.make("hold"), t, y, d)
+    e_pf = predict.metrics.window(t, pf[:, None], f[:, None], 0.5)["rmse"]
+    e_hold = predict.metrics.window(t, hold[:, None], f[:, None], 0.5)["rmse"]
+    assert e_pf < e_hold / 3, (e_pf, e_hold)
+
+
+def _pushes(seed, T=2.5):
+    rng = np.random.default_rng(seed)
+    t = np.arange(0, T, 1e-3)
+    f = np.zeros_like(t)
+    for c in np.arange(0.3, T, 0.6):
+        a, w = rng.uniform(2, 5), rng.uniform(0.12, 0.2)
+        f += a * np.clip(np.sin(np.pi * (t - c) / (2 * w)), 0, None) * ((t > c) & (t < c + 2 * w))
+    return t, f
+
+
+def test_pf_beats_ekf_on_skewed_gamma_noise():
+    noise = GammaNoise(2.0, 1 / 3)
+    wins = []
+    for seed in range(3):
+        t, f = _pushes(seed)
+        y = f + noise.sample(np.random.default_rng(100 + seed), t.size)
+        e = {k: predict.metrics.window(t, _run(predict.make(k, model="force", obs_noise=noise, seed=seed),
+                                               t, y, 20)[:, None], f[:, None], 0.3)["rmse"] for k in ("pf", "ekf")}
+        wins.append(e["pf"] < 0.5 * e["ekf"])
+    assert all(wins)
+
+
+def test_metrics_errors_and_window():
+    e = predict.metrics.errors(np.array([[0.0, 0.0], [3.0, 4.0]]), np.zeros((2, 2)))
+    assert e["mse"] == pytest.approx(12.5) and e["rmse"] == pytest.approx(math.sqrt(12.5)) and e["mae"] == 2.5
+    w = predict.metrics.window([0.0, 1.0, 2.0], [[1.0], [2.0], [4.0]], [[0.0], [0.0], [0.0]], 0.5, 2.5)
+    assert w["mse"] == pytest.approx(10.0) and w["n"] == 2
+    with pytest.raises(ValueError, match="shape"):
+        predict.metrics.errors(np.zeros(3), np.zeros(4))
