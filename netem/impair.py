@@ -303,14 +303,18 @@ def ar1(x: np.ndarray, rho: float, z0: float, block: int = 128) -> np.ndarray:
 
 
 class CorrelatedDelay:
-    """d(t) = Q(Phi(z(t))), z an Ornstein-Uhlenbeck process with correlation exp(-|dt|/corrtime).
+    """d(t) = Q(Phi(z(t))): a Gaussian copula over a smooth stationary process z.
 
-    A Gaussian copula keeps the configured marginal exactly while giving a real
-    correlation *time*. z lives on a grid of step h from ``epoch`` and is
-    generated lazily chunk by chunk from the process's own Generator, so d(t)
-    is a deterministic function of t and the seed whatever times are asked and
-    in whatever order: two directions sharing it see the identical delay.
-    Times before the epoch see d(epoch).
+    z is two cascaded Ornstein-Uhlenbeck stages (a Matern-3/2 process):
+    corr(z(t), z(t+s)) = (1 + |s|/T) exp(-|s|/T) with T = corrtime. Unlike a
+    single OU process it has a slope (its std is sigma/T), so the delay does
+    not fall faster than real time and FIFO rarely has to bunch packets, as on
+    a real path. The copula keeps the configured marginal exactly. z lives on
+    a grid of step h from ``epoch`` and is generated lazily chunk by chunk
+    from the process's own Generator, so d(t) is a deterministic function of
+    t and the seed whatever times are asked and in whatever order: two
+    directions sharing it see the identical delay. Times before the epoch see
+    d(epoch).
     """
     time_function = True
     CHUNK = 2048
@@ -318,17 +322,21 @@ class CorrelatedDelay:
     def __init__(self, d: DelaySpec, rng: np.random.Generator, epoch: float = 0.0):
         self.d, self.rng, self.epoch = d, rng, epoch
         self.h = min(1e-3, d.corrtime / 50.0)
-        self.rho = math.exp(-self.h / d.corrtime)
+        self.rho = r = math.exp(-self.h / d.corrtime)
+        self._b = math.sqrt(1.0 - r * r)                   # stage 1: unit-variance OU
+        self._c = (1.0 - r * r) / math.sqrt(1.0 + r * r)    # stage 2 gain: unit variance out
         self._chunks: list[list[float]] = []
-        self._z = float(rng.standard_normal())
+        self._z1, self._z2 = float(rng.standard_normal()), 0.0
+        self._stages(rng.standard_normal(int(20 * d.corrtime / self.h)))   # burn in to stationarity
+
+    def _stages(self, eps: np.ndarray) -> np.ndarray:
+        z1 = ar1(eps * self._b, self.rho, self._z1)
+        z2 = ar1(z1 * self._c, self.rho, self._z2)
+        self._z1, self._z2 = float(z1[-1]), float(z2[-1])
+        return z2
 
     def _grow(self) -> None:
-        eps = self.rng.standard_normal(self.CHUNK)
-        z = ar1(eps * math.sqrt(1.0 - self.rho ** 2), self.rho, self._z)
-        if not self._chunks:
-            z = np.concatenate(([self._z], z[:-1]))
-        self._z = float(z[-1])
-        self._chunks.append(quantile_z(self.d, z).tolist())
+        self._chunks.append(quantile_z(self.d, self._stages(self.rng.standard_normal(self.CHUNK))).tolist())
 
     def _grid(self, k: int) -> float:
         c, j = divmod(k, self.CHUNK)

@@ -15,9 +15,9 @@ class Preset:
     description: str
 
 
-# lee2010: shifted Gamma(shape 2) marginal, Gaussian-copula OU correlation time 50 ms,
+# lee2010: shifted Gamma(shape 2) marginal, Gaussian copula over a Matern-3/2 process, corrtime 50 ms,
 # mean 63 ms; jitter (std) fitted by fit_lee2010() so that the median 5 s window max is 132 ms.
-LEE2010_JITTER_MS = 13.8
+LEE2010_JITTER_MS = 19.2
 
 PRESETS: dict[str, Preset] = {p.name: p for p in (
     Preset("lee2010",

@@ -74,10 +74,10 @@ def test_correlated_delay_marginal_and_correlation_time():
     thin = d[::20]                                           # 1 s apart: ~independent
     theta = 0.012 / math.sqrt(2)
     assert stats.kstest(thin, stats.gamma(2, loc=0.06 - 2 * theta, scale=theta).cdf).pvalue > 1e-3
-    # normal scores at lag = corrtime correlate by exp(-1) (Gaussian copula)
+    # normal scores at lag = corrtime correlate by (1 + 1) exp(-1) (Matern-3/2 copula)
     z = stats.norm.ppf(stats.gamma(2, loc=0.06 - 2 * theta, scale=theta).cdf(d).clip(1e-9, 1 - 1e-9))
     r = np.corrcoef(z[:-2], z[2:])[0, 1]
-    assert abs(r - math.exp(-1)) < 0.05
+    assert abs(r - 2 * math.exp(-1)) < 0.05
 
 
 def test_fifo_by_default_and_reorder_only_when_asked():
