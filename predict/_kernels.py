@@ -175,12 +175,17 @@ def contact_output(X, u, eps, out):
 
 
 @njit(cache=True)
-def contact_loglik(X, y, u, lw, obs, eps):
+def contact_loglik(X, y, u, lw, obs, eps, minres):
+    """lw += log p(y | x, u); minres[a] = smallest |residual| on axis a (for rescue)."""
     N, A, _ = X.shape
+    for a in range(A):
+        minres[a] = math.inf
     for i in range(N):
         for a in range(A):
-            lw[i, a] += noise_logpdf(y[a] - contact_force(X[i, a, 0], X[i, a, 1], X[i, a, 2], X[i, a, 3],
-                                                          u[a], eps), obs)
+            r = y[a] - contact_force(X[i, a, 0], X[i, a, 1], X[i, a, 2], X[i, a, 3], u[a], eps)
+            lw[i, a] += noise_logpdf(r, obs)
+            if abs(r) < minres[a]:
+                minres[a] = abs(r)
 
 
 @njit(cache=True)
@@ -284,10 +289,10 @@ def cv_pf_step(X, lw, w, ess, dt, y, L, Z, jumps, obs, sgn, hg, eps, thr):
 
 
 @njit(cache=True)
-def contact_pf_step(X, lw, w, ess, y, u, sq, pflip, Z, U, obs, eps, thr):
+def contact_pf_step(X, lw, w, ess, y, u, sq, pflip, Z, U, obs, eps, thr, minres):
     """Fused observe for the contact model (as cv_pf_step); Z: 3*N*A normals, U: N*A uniforms."""
     contact_sample(X, sq, pflip, Z, U)
-    contact_loglik(X, y, u, lw, obs, eps)
+    contact_loglik(X, y, u, lw, obs, eps, minres)
     if not normalise(lw, w, ess):
         return -1
     return n_low(ess, thr, X.shape[0])

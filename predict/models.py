@@ -341,7 +341,7 @@ class ContactModel(Model):
     state_names = ("side", "location", "log_stiffness", "offset")
 
     def __init__(self, dim=1, sigma=0.5, obs_noise=None, q_c=1e-6, q_logk=0.01, q_b=0.01,
-                 flip_rate=0.5, c_range=0.05, k_min=100.0, k_max=1e4, b0=0.2, eps=2e-4,
+                 flip_rate=0.5, c_range=0.05, k_min=100.0, k_max=1e4, b0=0.2, eps=2e-4, inject=0.05,
                  bin_size=(1.0, 1e-3, 0.1, 0.05)):
         super().__init__(dim, _noise(obs_noise, sigma))
         if not (0 < k_min < k_max):
@@ -353,6 +353,8 @@ class ContactModel(Model):
         self.logk_range = (math.log(k_min), math.log(k_max))
         self.bin_size = np.asarray(bin_size, dtype=float)
         self._obs = self.obs_noise.code()
+        self.inject = float(inject)
+        self._minres = np.zeros(self.dim)
 
     def init(self, rng, n, y, u=None):
         u = self._u(u)
@@ -389,14 +391,35 @@ class ContactModel(Model):
 
     def loglik(self, X, y, u=None):
         lw = np.zeros(X.shape[:2])
-        K.contact_loglik(np.ascontiguousarray(X), y, self._u(u), lw, self._obs, self.eps)
+        K.contact_loglik(np.ascontiguousarray(X), y, self._u(u), lw, self._obs, self.eps, self._minres)
         return lw
 
     def fused_step(self, rng, X, lw, w, ess, dt, y, u, thr):
         sq, pflip = self._walk(dt)
         n = X.shape[0] * self.dim
         return K.contact_pf_step(X, lw, w, ess, y, self._u(u), sq, pflip, rng.standard_normal(3 * n),
-                                 rng.random(n), self._obs, self.eps, thr)
+                                 rng.random(n), self._obs, self.eps, thr, self._minres)
+
+    def rescue(self, rng, X, y, u):
+        """Sensor resetting: on axes where no particle explains y within 3 sd, replace a fraction
+        `inject` of the particles by hypotheses that fit (u, y) exactly: side from the sign of y,
+        k from its prior, c = u - side * |y| / k.  Returns the axes touched (a heuristic mixture
+        proposal that keeps the filter from locking onto 'no contact'; inject=0 turns it off)."""
+        bad = np.flatnonzero(self._minres > 3.0 * math.sqrt(self.obs_var))
+        m = int(math.ceil(self.inject * X.shape[0]))
+        if not bad.size or m == 0:
+            return bad[:0]
+        u = self._u(u)
+        for a in bad:
+            rows = rng.choice(X.shape[0], m, replace=False)
+            ya = y[a] - self.obs_mean
+            side = -1.0 if ya > 0 else 1.0
+            logk = rng.uniform(*self.logk_range, m)
+            X[rows, a, 0] = side
+            X[rows, a, 1] = u[a] - side * abs(ya) / np.exp(logk)
+            X[rows, a, 2] = logk
+            X[rows, a, 3] = 0.0
+        return bad
 
     def fused_predict(self, X, w, tau, u, out):
         K.contact_predict(X, w, self._u(u), self.eps, out)

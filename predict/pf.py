@@ -56,6 +56,8 @@ class ParticleFilter(Predictor):
         self.ess = np.full(self.dim, float(self.n0))
         self.resamples = 0
         self.reinits = 0
+        self.rescues = 0
+        self._has_rescue = hasattr(self.model, "rescue")
         self._use_fast = self._fast()
         self._buf = self._idx = None
         self._out = np.empty(self.dim)
@@ -87,10 +89,12 @@ class ParticleFilter(Predictor):
             r = self.model.fused_step(self.rng, self.X, self.logw, self.w, self.ess, dt, y, u, self.ess_threshold)
             if r < 0:
                 self._reinit(y, u)
-            elif r:
+                return
+            if r:
                 self.resamples += 1
                 K.resample_low(self.rng.random(r), self.X, self.logw, self.w, self.ess, self.ess_threshold,
                                self._buf, self._idx)
+            self._rescue(y, u)
             return
         X = self.model.sample(self.rng, self.X, dt, u)
         lw = self.logw + self.model.loglik(X, y, u)
@@ -107,6 +111,18 @@ class ParticleFilter(Predictor):
         low = self.ess < self.ess_threshold * X.shape[0]
         if low.any():
             self._resample_axes(low)
+        self._rescue(y, u)
+
+    def _rescue(self, y, u):
+        """Let the model replace hopeless particles (ContactModel.rescue); injected ones get weight 1/N."""
+        if self._has_rescue:
+            bad = self.model.rescue(self.rng, self.X, y, u)
+            if bad.size:
+                self.rescues += 1
+                n = self.X.shape[0]
+                self.w[:, bad] = 1.0 / n       # the old weights explained y badly on these axes anyway
+                self.logw[:, bad] = -math.log(n)
+                self.ess[bad] = n
 
     def _reinit(self, y, u):
         self.reinits += 1
@@ -159,4 +175,4 @@ class ParticleFilter(Predictor):
 
     def _diag(self):
         return {"n_particles": self.n, "ess": float(self.ess.min()), "ess_axes": self.ess.tolist(),
-                "resamples": self.resamples, "reinits": self.reinits}
+                "resamples": self.resamples, "reinits": self.reinits, "rescues": self.rescues}

@@ -1,0 +1,108 @@
+"""CLI: python -m predict replay on generated files (format, causality, errors exit 2 without traceback)."""
+import csv
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from predict.__main__ import main
+
+
+def _write(path, head, rows):
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(head)
+        w.writerows(rows)
+
+
+def _stream(tmp_path, n=150, lose=(7, 40), swap=(20, 21)):
+    rng = np.random.default_rng(0)
+    st = np.arange(n) * 0.02
+    val = 0.3 + 0.02 * np.sin(st * 3) + 5e-4 * rng.standard_normal(n)
+    at = st + 0.06 + 0.02 * rng.random(n)
+    at[swap[0]], at[swap[1]] = at[swap[1]], at[swap[0]] + 0.001      # one out-of-order arrival
+    rows = [(repr(float(s)), repr(float(a)), repr(float(v)), "extra") for i, (s, a, v) in enumerate(zip(st, at, val)) if i not in lose]
+    order = rng.permutation(len(rows))                                   # rows in any order
+    p = tmp_path / "in.csv"
+    _write(p, ["sample_time", "arrival_time", "value", "note"], [rows[i] for i in order])
+    return p, st, at, val
+
+
+def _read(path):
+    with open(path) as fh:
+        r = list(csv.reader(fh))
+    return r[0], np.array(r[1:], dtype=float)
+
+
+@pytest.mark.parametrize("filt", ["pf", "kf", "ekf", "hold"])
+def test_replay_writes_one_row_per_tick(tmp_path, filt):
+    p, st, at, val = _stream(tmp_path)
+    out = tmp_path / "out.csv"
+    assert main(["replay", str(p), "--filter", filt, "--rate", "100", "--out", str(out)]) == 0
+    head, a = _read(out)
+    assert head == ["time", "prediction"]
+    t0, t1 = at[[i for i in range(st.size) if i not in (7, 40)]].min(), at.max()
+    assert a[0, 0] == pytest.approx(t0) and a.shape[0] == int(np.floor((t1 - t0) * 100 + 1e-9)) + 1
+    assert np.allclose(np.diff(a[:, 0]), 0.01)
+    truth = 0.3 + 0.02 * np.sin(a[:, 0] * 3)
+    assert np.sqrt(np.mean((a[5:, 1] - truth[5:]) ** 2)) < 0.004
+
+
+def test_replay_is_causal(tmp_path):
+    """Changing a value that arrives at time T changes no prediction before T."""
+    p, st, at, val = _stream(tmp_path, lose=(), swap=(0, 0))
+    out1, out2 = tmp_path / "a.csv", tmp_path / "b.csv"
+    main(["replay", str(p), "--filter", "kf", "--rate", "200", "--out", str(out1)])
+    rows = list(csv.reader(open(p)))
+    k = next(i for i, r in enumerate(rows[1:], 1) if abs(float(r[0]) - st[80]) < 1e-12)
+    rows[k][2] = "5.0"
+    _write(p, rows[0], rows[1:])
+    main(["replay", str(p), "--filter", "kf", "--rate", "200", "--out", str(out2)])
+    a, b = _read(out1)[1], _read(out2)[1]
+    before = a[:, 0] < at[80]
+    assert np.array_equal(a[before], b[before]) and not np.array_equal(a[~before], b[~before])
+
+
+def test_replay_one_step_and_contact_with_input(tmp_path):
+    p, st, at, val = _stream(tmp_path)
+    o1, o2 = tmp_path / "now.csv", tmp_path / "one.csv"
+    main(["replay", str(p), "--filter", "kf", "--rate", "100", "--out", str(o1)])
+    main(["replay", str(p), "--filter", "kf", "--rate", "100", "--one-step", "--out", str(o2)])
+    assert not np.allclose(_read(o1)[1][:, 1], _read(o2)[1][:, 1])
+    # contact: force from a wall at 0.31 seen through the known input u
+    t = np.arange(0, 2, 1e-3)
+    u = 0.30 + 0.02 * np.sin(2 * np.pi * t)
+    f = -300 * np.maximum(u - 0.31, 0)
+    _write(tmp_path / "f.csv", ["sample_time", "arrival_time", "value"],
+           [(repr(float(a)), repr(float(a + 0.08)), repr(float(b))) for a, b in zip(t, f)])
+    _write(tmp_path / "u.csv", ["time", "value"], [(repr(float(a)), repr(float(b))) for a, b in zip(t, u)])
+    oc = tmp_path / "c.csv"
+    assert main(["replay", str(tmp_path / "f.csv"), "--model", "contact", "--input", str(tmp_path / "u.csv"),
+                 "--param", "sigma=0.1", "--rate", "1000", "--out", str(oc)]) == 0
+    c = _read(oc)[1]
+    truth = -300 * np.maximum(np.interp(c[:, 0], t, u) - 0.31, 0)
+    hold = np.interp(c[:, 0] - 0.08, t, f)
+    late = c[:, 0] > 1.0
+    assert np.sqrt(np.mean((c[late, 1] - truth[late]) ** 2)) < np.sqrt(np.mean((hold[late] - truth[late]) ** 2)) / 3
+
+
+@pytest.mark.parametrize("content,extra,msg", [
+    (None, [], "no such file"),
+    ("a,b\n1,2\n", [], "lacks"),
+    ("sample_time,arrival_time,value\n", [], "no data rows"),
+    ("sample_time,arrival_time,value\n0,x,1\n", [], "bad row"),
+    ("sample_time,arrival_time,value\n0,0.1,1\n", ["--rate", "0"], "--rate"),
+    ("sample_time,arrival_time,value\n0,0.1,1\n", ["--model", "contact"], "needs --input"),
+    ("sample_time,arrival_time,value\n0,0.1,1\n", ["--param", "q"], "KEY=VALUE"),
+    ("sample_time,arrival_time,value\n0,0.1,1\n", ["--obs-noise", "gamma:2"], "--obs-noise"),
+    ("sample_time,arrival_time,value\n0,0.1,1\n", ["--particles", "many"], "--particles"),
+])
+def test_replay_bad_input_exits_2_with_one_line(tmp_path, content, extra, msg):
+    p = tmp_path / "in.csv"
+    if content is not None:
+        p.write_text(content)
+    r = subprocess.run([sys.executable, "-m", "predict", "replay", str(p), "--out", str(tmp_path / "o.csv"), *extra],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert msg in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
