@@ -56,8 +56,12 @@ def run(seconds: float = 10.0, rate: float = 1000.0, slow_every: int = 20, prese
            "--duration", str(seconds + 4), *(extra or [])]
     proxy = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        line = proxy.stdout.readline()
-        m = re.search(r"listening on [\d.]+:(\d+)", line)
+        line = m = ""
+        for _ in range(5):                                  # --realtime prints a line first
+            line += proxy.stdout.readline()
+            m = re.search(r"listening on [\d.]+:(\d+)", line)
+            if m:
+                break
         if not m:
             raise RuntimeError("proxy did not start: " + line + proxy.stderr.read())
         paddr = ("127.0.0.1", int(m.group(1)))

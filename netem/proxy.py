@@ -24,7 +24,7 @@ import numpy as np
 
 from netem.impair import FATE_CODE, Path
 
-MARGIN = 200e-6        # stop blocking this long before a departure, then spin
+MARGIN = 100e-6        # stop blocking this long before a departure, then spin
 IDLE_WORK = 600e-6     # do bookkeeping only when the next departure is further away
 MAX_BLOCK = 0.05       # upper bound on one select(), so stop() and stats stay responsive
 RECORD_COLUMNS = "direction,index,arrival_s,scheduled_s,departure_s,size,fate"
