@@ -16,10 +16,11 @@ commands:
   snapshot    render a .rrd to a PNG without a display
   demo        run netem, slave, master and the recorder on loopback
   experiment  reproduce the paper's experiments (table2, pf-vs-ekf)
+  proxy       the netem proxy (python -m netem options) publishing its delays to Zenoh
 
 python -m dashboards <command> --help for the options of one command."""
 
-_LAZY = {"demo": "dashboards.demo", "experiment": "dashboards.experiments"}
+_LAZY = {"demo": "dashboards.demo", "experiment": "dashboards.experiments", "proxy": "dashboards.proxy"}
 
 
 def _lazy(command: str, argv: list[str]) -> int:

@@ -120,9 +120,10 @@ def run(argv=None) -> int:
                                *common, *([] if not args.no_record else ["--no-telemetry"])], out, env)
         procs.append(slave)
         impair = ["--both", args.impair] if args.impair else ["--preset", args.preset]
-        proxy = Proc("netem", [py, "-m", "netem", "--listen", f"127.0.0.1:{proxy_port}",
+        proxy = Proc("netem", [py, "-m", "dashboards", "proxy", "--listen", f"127.0.0.1:{proxy_port}",
                                "--upstream", f"127.0.0.1:{slave_port}", *impair, "--seed", str(args.seed),
                                "--record", str(out / "netem.csv"), "--run", run_id,
+                               "--summary-json", str(out / "netem.json"),
                                *([] if not args.no_record else ["--no-telemetry"])], out, env)
         procs.append(proxy)
         slave.ready("listening on")
@@ -167,7 +168,7 @@ def _finish(out: Path, run_id: str, args) -> int:
     if (out / "netem.json").exists():
         netem_stats = json.loads((out / "netem.json").read_text())
     result = {"mode": "live", "run": run_id, "scenario": master.get("scenario"), "seed": args.seed,
-              "particles": args.particles, "duration_s": (master.get("loop", {}).get("ticks") or 0) / 1000.0,
+              "particles": args.particles, "duration_s": master.get("duration_s"),
               "master": master, "slave": slave, "netem": netem_stats,
               "recording": None if args.no_record else str(out / "session.rrd")}
     shell.write_json(str(out / "metrics.json"), result)

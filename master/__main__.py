@@ -58,6 +58,9 @@ def run(argv=None) -> int:
                                        motion_period=1.0 / sc.motion_rate, force_period=1.0 / sc.force_rate,
                                        motion_noise=None if args.no_noise else sc.noise["motion"].make()),
                       t0=t0)
+    core.bank.warm_up()
+    t0 = clock() / 1e9
+    core.start(t0)
     log.info("sending to %s:%d (%s); scenario %s for %.1f s, predictor %s, seed %d",
              host, port, "authenticated" if key else "no key", sc.name, duration, args.predictor, args.seed)
     if args.realtime:
@@ -71,6 +74,8 @@ def run(argv=None) -> int:
     sent = 0
     session = None
     end_ns = int((t0 + duration) * 1e9)
+    for _ in range(3):          # announce the session (the slave accepts a restarted master at once)
+        link.hello()
     try:
         while not stop.stop and clock() < end_ns:
             tick_ns = pacer.wait()
@@ -110,6 +115,7 @@ def run(argv=None) -> int:
                     tel.put("pf/ess", t, d.get("ess", np.nan))
                     tel.put("pf/n", t, d.get("n_particles", np.nan))
     finally:
+        link.bye()
         summary = core.summary()
         summary.update(run_loop_summary(pacer, stop))
         summary["samples"] = {"sent": sent, **link_summary(link, core.bank)}
@@ -117,6 +123,7 @@ def run(argv=None) -> int:
         summary["delay_ms"] = delays.summary()
         summary["device"] = core.device.stats() if hasattr(core.device, "stats") else {}
         summary["seed"] = args.seed
+        summary["duration_s"] = duration
         summary["scenario"] = sc.name
         tel.event("summary", summary)
         summary["telemetry"] = tel.stats()

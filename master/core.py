@@ -101,6 +101,12 @@ class MasterCore:
         self.rendered = np.zeros(3)
         self.last_predictions: dict[str, np.ndarray] = {}
 
+    def start(self, t0: float) -> None:
+        """Set the operator's time origin (the live shell calls it once set-up is done)."""
+        self.t0 = t0
+        self.next_motion = t0
+        self.motion_seq = 0
+
     @property
     def duration(self) -> float:
         return float(self.scenario.duration)

@@ -55,6 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "direction,index,arrival_s,scheduled_s,departure_s,size,fate")
     p.add_argument("--realtime", action="store_true", help="ask for SCHED_FIFO (says so when not permitted)")
     p.add_argument("--duration", type=float, metavar="S", help="exit cleanly after S seconds")
+    p.add_argument("--summary-json", metavar="FILE", help="write the exit statistics (counters, lateness) here")
     return p
 
 
@@ -71,6 +72,16 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         return keys_main(argv[1:])
     args = build_parser().parse_args(argv)
+    return serve(args)
+
+
+def serve(args, on_datagram=None, on_exit=None) -> int:
+    """Build the proxy from parsed arguments and run it until signalled or --duration.
+
+    ``on_datagram`` is the proxy's per-datagram hook (dashboards.proxy wires
+    telemetry through it; netem itself stays free of telemetry); ``on_exit``
+    is called with the summary dict at exit.
+    """
     from netem.impair import make_paths
     from netem.proxy import Proxy, parse_addr, tighten_timer_slack
     try:
@@ -81,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
         upstream = parse_addr(args.upstream, "upstream")
         epoch = time.monotonic()
         up, down = make_paths(args.preset, args.up, args.down, args.both, args.shared, args.seed, epoch)
-        proxy = Proxy(listen, upstream, up, down, record=args.record, epoch=epoch)
+        proxy = Proxy(listen, upstream, up, down, record=args.record, epoch=epoch, on_datagram=on_datagram)
     except (ValueError, OSError) as e:
         print(f"netem: error: {e}", file=sys.stderr)
         return 2
@@ -95,7 +106,16 @@ def main(argv: list[str] | None = None) -> int:
     print(f"netem: listening on {h}:{port} -> upstream {upstream[0]}:{upstream[1]} seed {args.seed}"
           f"{' shared delay' if up.delay is down.delay else ''} | up: {_describe(up)} | down: {_describe(down)}",
           flush=True)
-    proxy.run(args.duration, args.stats_interval or None)
+    print("netem: forwarding", flush=True)
+    summary = proxy.run(args.duration, args.stats_interval or None)
+    if summary is None:
+        summary = proxy.summary()
+    if args.summary_json:
+        import json
+        with open(args.summary_json, "w") as f:
+            json.dump({"seed": args.seed, **summary}, f, indent=1)
+    if on_exit is not None:
+        on_exit(summary)
     return 0
 
 

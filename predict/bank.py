@@ -99,9 +99,10 @@ class PredictorBank:
         happen here, before a 1 kHz loop starts, not on its first samples."""
         y = np.zeros(self.dim) if value is None else np.asarray(value, dtype=float)
         u0 = np.zeros(self.dim) if u is None else u
-        for i in range(3):
-            self.observe(i * 1e-3, y, u=u0)
-        self.predict_all(0.2, u=u0)
+        # jumps of a unit make the weights degenerate, so resampling is compiled too
+        for i, jump in enumerate((0.0, 1.0, -1.0, 0.5, 0.0, 2.0)):
+            self.observe(i * 1e-3, y + jump, u=u0 + 0.1 * jump)
+            self.predict_all(i * 1e-3 + 0.1, u=u0)
         self.reset()
         self.accepted = self.ignored = 0
 

@@ -19,6 +19,22 @@ EXAMPLES = """examples:
 """
 
 
+OBJECT_COLOURS = {"static_box": [200, 70, 60], "box": [80, 170, 90], "compliant": [90, 140, 220]}
+
+
+def scene_event(world) -> dict:
+    """The world's scene description plus the boxes/workspace the recorder draws (docs/telemetry.md)."""
+    d = world.scene_description()
+    boxes = []
+    for o in d["objects"]:
+        z0, z1 = o["z_range"]
+        boxes.append({"name": o["name"], "center": [*o["center"], (z0 + z1) / 2],
+                      "size": [*o["size"], z1 - z0], "color": OBJECT_COLOURS.get(o["kind"], [150, 150, 150])})
+    arm = world.arm
+    return {**d, "boxes": boxes,
+            "workspace": {"r_min": arm.r_min, "r_max": arm.r_max, "z": d["table"]["z"]}}
+
+
 def parse_args(argv):
     p = argparse.ArgumentParser(prog="python -m slave", description=__doc__, epilog=EXAMPLES,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -48,6 +64,7 @@ def run(argv=None) -> int:
                                  seed=args.seed, motion_period=1.0 / sc.motion_rate,
                                  hold_timeout=args.hold_timeout,
                                  force_noise=None if args.no_noise else sc.noise["force"].make()))
+    core.bank.warm_up()
     sock = socket.socket(socket.AF_INET6 if ":" in args.listen[0] else socket.AF_INET, socket.SOCK_DGRAM)
     try:
         sock.bind(args.listen)
@@ -61,7 +78,7 @@ def run(argv=None) -> int:
     if args.realtime:
         log.info(try_realtime())
     tel = shell.make_telemetry(args, "slave")
-    tel.event("scene", core.world.scene_description())
+    tel.event("scene", scene_event(core.world))
     tel.event("config", {"process": "slave", "scenario": sc.name, "seed": args.seed,
                          "predictor": args.predictor, "particles": args.particles})
     stop = shell.StopFlag()
@@ -94,6 +111,8 @@ def run(argv=None) -> int:
                 link.send(Kind.FORCE, f_sent, sample_time_ns=now_ns, truth=f_true)
                 sent += 1
             t = now
+            if core.origin is None:        # no master yet: nothing to record (the recorder's t0 is
+                continue                   # its first sample, which should be the master's start)
             tel.put("force/true", t, f_true)
             tel.put("force/sent", t, f_sent)
             tel.put("arm/joints", t, st.q)
@@ -109,6 +128,8 @@ def run(argv=None) -> int:
                     tel.put("pf/ess", t, d.get("ess", np.nan))
                     tel.put("pf/n", t, d.get("n_particles", np.nan))
     finally:
+        if link.peer is not None:
+            link.bye()
         summary = core.summary()
         summary.update(run_loop_summary(pacer, stop))
         summary["samples"] = {"sent": sent, **link_summary(link, core.bank)}
