@@ -1,10 +1,10 @@
 """numba kernels of the built-in models and the fused PF/EKF steps (one compiled call per observe).
 
 At N=200 a numpy PF step is call overhead (~17 calls); fusing sample, weight,
-normalise and systematic resampling into one call removes it.  Random numbers are
-drawn by the caller's numpy Generator in one bulk call into a buffer (numba's
-per-draw Generator calls cost ~30 ns each, numpy's bulk draws 5-15 ns), so each
-filter keeps its own explicit, seeded stream.  The model methods in
+normalise and systematic resampling into one call removes it.  Random numbers come
+from the filter's own FastRNG stream (_rng.py: seeded from its numpy Generator);
+the fused kernels draw from its state directly, the model methods through
+rng.standard_normal/random, in the same order, so both paths give equal numbers.  The model methods in
 models.py call these same kernels, so there is one implementation of each equation.
 Noise laws are passed as a code array (kind, a, b, offset, log-normaliser):
 kind -1 none, 0 Gaussian (a = sd), 1 Gamma (a = shape, b = scale).
@@ -15,6 +15,8 @@ import math
 
 import numpy as np
 from numba import njit
+
+from ._rng import fill_normal, fill_uniform
 
 NEG_INF = -math.inf
 
@@ -278,21 +280,33 @@ def n_low(ess, thr, N):
 
 
 @njit(cache=True)
-def cv_pf_step(X, lw, w, ess, dt, y, L, Z, jumps, obs, sgn, hg, eps, thr):
+def cv_pf_step(state, X, lw, w, ess, dt, y, L, jumps, obs, sgn, hg, eps, thr, norm):
     """One fused observe: sample over dt, weight, normalise; returns the number of axes
-    whose ESS < thr*N (the caller then draws their offsets and calls resample_low), -1 = degenerate."""
+    whose ESS < thr*N (the caller then draws their offsets and calls resample_low), -1 = degenerate.
+    norm=False stops after the weights (large N: numpy's SIMD exp normalises faster)."""
+    Z = np.empty(2 * X.shape[0] * X.shape[1])
+    fill_normal(state, Z)
     cv_sample(X, dt, L, Z, jumps)
     cv_loglik(X, y, lw, obs, sgn, hg, eps)
+    if not norm:
+        return 0
     if not normalise(lw, w, ess):
         return -1
     return n_low(ess, thr, X.shape[0])
 
 
 @njit(cache=True)
-def contact_pf_step(X, lw, w, ess, y, u, sq, pflip, Z, U, obs, eps, thr, minres):
-    """Fused observe for the contact model (as cv_pf_step); Z: 3*N*A normals, U: N*A uniforms."""
+def contact_pf_step(state, X, lw, w, ess, y, u, sq, pflip, obs, eps, thr, minres, norm):
+    """Fused observe for the contact model (as cv_pf_step)."""
+    n = X.shape[0] * X.shape[1]
+    Z = np.empty(3 * n)
+    fill_normal(state, Z)
+    U = np.empty(n)
+    fill_uniform(state, U)
     contact_sample(X, sq, pflip, Z, U)
     contact_loglik(X, y, u, lw, obs, eps, minres)
+    if not norm:
+        return 0
     if not normalise(lw, w, ess):
         return -1
     return n_low(ess, thr, X.shape[0])

@@ -223,15 +223,17 @@ class MotionModel(Model):
         P[:, 1, 1] = self.v0 ** 2
         return x, P
 
-    def _draws(self, rng, dt, shape, extra=0):
-        """Bulk draws for one transition: 2 normals per state row (+ extra), Levy jumps or empty."""
+    def _draws(self, rng, dt, shape):
+        """Draws for one transition: 2 normals per state row, Levy jumps (from the numpy Generator) or empty."""
         n = 1
         for d in shape:
             n *= d
-        Z = rng.standard_normal(2 * n + extra)
         if self.state_noise is None or dt <= 0:
-            return Z, _EMPTY
-        return Z, np.ascontiguousarray(self.state_noise.sample_sum(rng, dt / self.step, n), dtype=float)
+            J = _EMPTY
+        else:
+            J = np.ascontiguousarray(self.state_noise.sample_sum(getattr(rng, "gen", rng), dt / self.step, n),
+                                     dtype=float)
+        return rng.standard_normal(2 * n), J
 
     def sample(self, rng, X, dt, u=None):
         _, _, L, _ = self._mats(dt)
@@ -260,10 +262,15 @@ class MotionModel(Model):
         return H
 
     # fused fast paths (ParticleFilter / ExtendedKalmanFilter use them when present)
-    def fused_step(self, rng, X, lw, w, ess, dt, y, u, thr):
+    def fused_step(self, rng, X, lw, w, ess, dt, y, u, thr, norm=True):
         L = self._mats(dt)[2]
-        Z, J = self._draws(rng, dt, X.shape[:2])
-        return K.cv_pf_step(X, lw, w, ess, dt, y, L, Z, J, self._obs, self._sgn, self._hg, self.eps, thr)
+        if self.state_noise is None or dt <= 0:
+            J = _EMPTY
+        else:
+            J = np.ascontiguousarray(self.state_noise.sample_sum(rng.gen, dt / self.step, X.shape[0] * self.dim),
+                                     dtype=float)
+        return K.cv_pf_step(rng.state, X, lw, w, ess, dt, y, L, J, self._obs, self._sgn, self._hg, self.eps,
+                            thr, norm)
 
     def fused_predict(self, X, w, tau, u, out):
         K.cv_predict(X, w, tau, self._levy_mean(tau), self._sgn, self._hg, self.eps, out)
@@ -340,8 +347,8 @@ class ContactModel(Model):
     needs_input = True
     state_names = ("side", "location", "log_stiffness", "offset")
 
-    def __init__(self, dim=1, sigma=0.5, obs_noise=None, q_c=1e-6, q_logk=0.01, q_b=0.01,
-                 flip_rate=0.5, c_range=0.05, k_min=100.0, k_max=1e4, b0=0.2, eps=2e-4, inject=0.05,
+    def __init__(self, dim=1, sigma=0.5, obs_noise=None, q_c=1e-5, q_logk=0.1, q_b=0.01,
+                 flip_rate=0.05, c_range=0.05, k_min=100.0, k_max=1e4, b0=0.2, eps=2e-4, inject=0.05,
                  bin_size=(1.0, 1e-3, 0.1, 0.05)):
         super().__init__(dim, _noise(obs_noise, sigma))
         if not (0 < k_min < k_max):
@@ -394,11 +401,10 @@ class ContactModel(Model):
         K.contact_loglik(np.ascontiguousarray(X), y, self._u(u), lw, self._obs, self.eps, self._minres)
         return lw
 
-    def fused_step(self, rng, X, lw, w, ess, dt, y, u, thr):
+    def fused_step(self, rng, X, lw, w, ess, dt, y, u, thr, norm=True):
         sq, pflip = self._walk(dt)
-        n = X.shape[0] * self.dim
-        return K.contact_pf_step(X, lw, w, ess, y, self._u(u), sq, pflip, rng.standard_normal(3 * n),
-                                 rng.random(n), self._obs, self.eps, thr, self._minres)
+        return K.contact_pf_step(rng.state, X, lw, w, ess, y, self._u(u), sq, pflip, self._obs, self.eps, thr,
+                                 self._minres, norm)
 
     def rescue(self, rng, X, y, u):
         """Sensor resetting: on axes where no particle explains y within 3 sd, replace a fraction

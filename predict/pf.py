@@ -7,6 +7,7 @@ import numpy as np
 from scipy.stats import norm
 
 from . import _kernels as K
+from ._rng import FastRNG
 from .base import Predictor
 from .models import Model
 from .resample import RESAMPLERS, iid, kld_bound
@@ -50,7 +51,7 @@ class ParticleFilter(Predictor):
         super().__init__(model.dim)
 
     def _reset_state(self):
-        self.rng = np.random.default_rng(self.seed)
+        self.rng = FastRNG(np.random.default_rng(self.seed))
         self.X = None
         self.logw = self.w = None
         self.ess = np.full(self.dim, float(self.n0))
@@ -76,28 +77,39 @@ class ParticleFilter(Predictor):
         self.w = np.full((n, self.dim), 1.0 / n)
         self.ess = np.full(self.dim, float(n))
 
+    _NUMPY_NORM = 2048        # from this N on numpy's SIMD exp normalises faster than the scalar kernel
+
     def _fast(self):
-        return (hasattr(self.model, "fused_step") and self.resampler_name == "systematic"
-                and not self.adaptive)
+        return hasattr(self.model, "fused_step") and (self.resampler_name == "systematic" or self.adaptive)
 
     def _update(self, dt, y, u):
         if self._use_fast:
             n = self.X.shape[0]
-            if self._buf is None or self._buf.shape[0] != n:
-                self._buf = np.empty((n, self.X.shape[2]))
-                self._idx = np.empty(n, dtype=np.intp)
-            r = self.model.fused_step(self.rng, self.X, self.logw, self.w, self.ess, dt, y, u, self.ess_threshold)
+            norm = n < self._NUMPY_NORM
+            r = self.model.fused_step(self.rng, self.X, self.logw, self.w, self.ess, dt, y, u, self.ess_threshold, norm)
+            if not norm:
+                self._weights(self.X, self.logw, y, u)
+                return
             if r < 0:
                 self._reinit(y, u)
                 return
             if r:
                 self.resamples += 1
-                K.resample_low(self.rng.random(r), self.X, self.logw, self.w, self.ess, self.ess_threshold,
-                               self._buf, self._idx)
+                if self.adaptive:
+                    self._kld_resample()
+                else:
+                    if self._buf is None or self._buf.shape[0] != n:
+                        self._buf = np.empty((n, self.X.shape[2]))
+                        self._idx = np.empty(n, dtype=np.intp)
+                    K.resample_low(self.rng.random(r), self.X, self.logw, self.w, self.ess, self.ess_threshold,
+                                   self._buf, self._idx)
             self._rescue(y, u)
             return
         X = self.model.sample(self.rng, self.X, dt, u)
-        lw = self.logw + self.model.loglik(X, y, u)
+        self._weights(X, self.logw + self.model.loglik(X, y, u), y, u)
+
+    def _weights(self, X, lw, y, u):
+        """Normalise log weights (numpy), then resample low-ESS axes and rescue."""
         m = lw.max(axis=0)
         if not np.all(np.isfinite(m)):          # no particle can explain y: start again from it
             self._reinit(y, u)
@@ -143,19 +155,29 @@ class ParticleFilter(Predictor):
         self.ess[cols] = n
 
     def _kld_resample(self):
-        """Draw kld_max i.i.d. candidates per axis; keep the shortest prefix that meets Fox's bound."""
+        """Draw i.i.d. candidates per axis; keep the shortest prefix that meets Fox's bound.
+
+        Candidates come in growing batches (2x the current N, doubling up to kld_max), so a
+        steady small N does not pay for kld_max draws."""
         nmin, nmax, eps, z = self.kld
-        idx = iid(self.rng, self.w, nmax)
-        need = nmin
-        for a in range(self.dim):
-            bins = np.floor(self.X[idx[:, a], a, :] / self.model.bin_size).astype(np.int64)
-            key = bins @ (np.array([1, 1_000_003, 998_244_353, 1_000_000_007], dtype=np.int64)[: bins.shape[1]])
-            first = np.zeros(nmax, dtype=np.int64)
-            first[np.unique(key, return_index=True)[1]] = 1
-            k = np.cumsum(first)
-            ok = np.flatnonzero(np.arange(1, nmax + 1) >= kld_bound(k, eps, z))
-            need = max(need, int(ok[0]) + 1 if ok.size else nmax)
-        need = min(need, nmax)
+        m = min(max(2 * self.X.shape[0], 2 * nmin), nmax)
+        while True:
+            idx = iid(self.rng, self.w, m)
+            need, short = nmin, False
+            for a in range(self.dim):
+                bins = np.floor(self.X[idx[:, a], a, :] / self.model.bin_size).astype(np.int64)
+                key = bins @ (np.array([1, 1_000_003, 998_244_353, 1_000_000_007], dtype=np.int64)[: bins.shape[1]])
+                first = np.zeros(m, dtype=np.int64)
+                first[np.unique(key, return_index=True)[1]] = 1
+                ok = np.flatnonzero(np.arange(1, m + 1) >= kld_bound(np.cumsum(first), eps, z))
+                if ok.size:
+                    need = max(need, int(ok[0]) + 1)
+                else:
+                    short = True
+            if not short or m >= nmax:
+                break
+            m = min(2 * m, nmax)
+        need = min(m if short else need, nmax)
         self.X = np.stack([self.X[idx[:need, a], a, :] for a in range(self.dim)], axis=1)
         self._set_uniform()
 
@@ -169,9 +191,7 @@ class ParticleFilter(Predictor):
     def particles_at(self, time, u=None):
         """(X, w) propagated by sampling to `time` (for plots/intervals); uses a copy of the RNG."""
         tau = max(float(time) - self.last_sample_time, 0.0)
-        rng = np.random.Generator(type(self.rng.bit_generator)())
-        rng.bit_generator.state = self.rng.bit_generator.state
-        return self.model.sample(rng, self.X, tau, u), self.w.copy()
+        return self.model.sample(self.rng.copy(), self.X, tau, u), self.w.copy()
 
     def _diag(self):
         return {"n_particles": self.n, "ess": float(self.ess.min()), "ess_axes": self.ess.tolist(),

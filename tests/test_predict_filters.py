@@ -148,11 +148,12 @@ def _run(p, t, y, delay, u=None):
 
 
 def test_contact_pf_beats_hold_last_by_far():
+    """Wall at 0.335 m, 300 N/m, Gamma noise, 100 ms delay: mean RMSE over 3 seeds < hold/3."""
     t, u, f, y, d = _contact_stream()
-    pf = _run(predict.make("pf", model="contact", seed=0), t, y, d, u)
     hold = _run(predict.make("hold"), t, y, d)
-    e_pf = predict.metrics.window(t, pf[:, None], f[:, None], 0.5)["rmse"]
     e_hold = predict.metrics.window(t, hold[:, None], f[:, None], 0.5)["rmse"]
+    e_pf = np.mean([predict.metrics.window(t, _run(predict.make("pf", model="contact", seed=s), t, y, d, u)[:, None],
+                                           f[:, None], 0.5)["rmse"] for s in range(3)])
     assert e_pf < e_hold / 3, (e_pf, e_hold)
 
 
