@@ -145,15 +145,15 @@ def ekf2_predict(x, tau, lmean, sgn, hg, eps, out):
 
 # ----------------------------------------------------------------- input-aware contact
 @njit(cache=True, inline="always")
-def contact_force(side, c, logk, b, u, eps):
+def contact_force(side, c, logk, b, u, eps, fmax):
     if side == 0.0:
         return b
-    return b - side * math.exp(logk) * eps * softplus(side * (u - c) / eps)
+    return b - side * min(math.exp(logk) * eps * softplus(side * (u - c) / eps), fmax)
 
 
 @njit(cache=True)
 def contact_sample(X, sq, pflip, Z, U):
-    """In place: Gaussian random walks (Z: >= 3*N*A normals); side redrawn where U < pflip.
+    """In place: Gaussian random walks (Z: >= 3*N*A normals); side redrawn where U < pflip[axis].
 
     U/pflip is uniform given U < pflip, so the same uniform picks the new side.
     """
@@ -164,39 +164,39 @@ def contact_sample(X, sq, pflip, Z, U):
             X[i, a, 1] += sq[0] * Z[3 * j]
             X[i, a, 2] += sq[1] * Z[3 * j + 1]
             X[i, a, 3] += sq[2] * Z[3 * j + 2]
-            if U[j] < pflip:
-                X[i, a, 0] = min(float(int(U[j] / pflip * 3.0)), 2.0) - 1.0
+            if U[j] < pflip[a]:
+                X[i, a, 0] = min(float(int(U[j] / pflip[a] * 3.0)), 2.0) - 1.0
 
 
 @njit(cache=True)
-def contact_output(X, u, eps, out):
+def contact_output(X, u, eps, fmax, out):
     N, A, _ = X.shape
     for i in range(N):
         for a in range(A):
-            out[i, a] = contact_force(X[i, a, 0], X[i, a, 1], X[i, a, 2], X[i, a, 3], u[a], eps)
+            out[i, a] = contact_force(X[i, a, 0], X[i, a, 1], X[i, a, 2], X[i, a, 3], u[a], eps, fmax)
 
 
 @njit(cache=True)
-def contact_loglik(X, y, u, lw, obs, eps, minres):
+def contact_loglik(X, y, u, lw, obs, eps, fmax, minres):
     """lw += log p(y | x, u); minres[a] = smallest |residual| on axis a (for rescue)."""
     N, A, _ = X.shape
     for a in range(A):
         minres[a] = math.inf
     for i in range(N):
         for a in range(A):
-            r = y[a] - contact_force(X[i, a, 0], X[i, a, 1], X[i, a, 2], X[i, a, 3], u[a], eps)
+            r = y[a] - contact_force(X[i, a, 0], X[i, a, 1], X[i, a, 2], X[i, a, 3], u[a], eps, fmax)
             lw[i, a] += noise_logpdf(r, obs)
             if abs(r) < minres[a]:
                 minres[a] = abs(r)
 
 
 @njit(cache=True)
-def contact_predict(X, w, u, eps, out):
+def contact_predict(X, w, u, eps, fmax, out):
     N, A, _ = X.shape
     for a in range(A):
         acc = 0.0
         for i in range(N):
-            acc += w[i, a] * contact_force(X[i, a, 0], X[i, a, 1], X[i, a, 2], X[i, a, 3], u[a], eps)
+            acc += w[i, a] * contact_force(X[i, a, 0], X[i, a, 1], X[i, a, 2], X[i, a, 3], u[a], eps, fmax)
         out[a] = acc
 
 
@@ -296,7 +296,7 @@ def cv_pf_step(state, X, lw, w, ess, dt, y, L, jumps, obs, sgn, hg, eps, thr, no
 
 
 @njit(cache=True)
-def contact_pf_step(state, X, lw, w, ess, y, u, sq, pflip, obs, eps, thr, minres, norm):
+def contact_pf_step(state, X, lw, w, ess, y, u, sq, pflip, obs, eps, fmax, thr, minres, norm):
     """Fused observe for the contact model (as cv_pf_step)."""
     n = X.shape[0] * X.shape[1]
     Z = np.empty(3 * n)
@@ -304,7 +304,7 @@ def contact_pf_step(state, X, lw, w, ess, y, u, sq, pflip, obs, eps, thr, minres
     U = np.empty(n)
     fill_uniform(state, U)
     contact_sample(X, sq, pflip, Z, U)
-    contact_loglik(X, y, u, lw, obs, eps, minres)
+    contact_loglik(X, y, u, lw, obs, eps, fmax, minres)
     if not norm:
         return 0
     if not normalise(lw, w, ess):

@@ -348,7 +348,7 @@ class ContactModel(Model):
     state_names = ("side", "location", "log_stiffness", "offset")
 
     def __init__(self, dim=1, sigma=0.5, obs_noise=None, q_c=1e-5, q_logk=0.1, q_b=0.01,
-                 flip_rate=0.05, c_range=0.05, k_min=100.0, k_max=1e4, b0=0.2, eps=2e-4, inject=0.05,
+                 flip_rate=0.05, c_range=0.05, k_min=100.0, k_max=1e4, b0=0.2, eps=2e-4, inject=0.05, f_max=20.0, side=None,
                  bin_size=(1.0, 1e-3, 0.1, 0.05)):
         super().__init__(dim, _noise(obs_noise, sigma))
         if not (0 < k_min < k_max):
@@ -361,12 +361,20 @@ class ContactModel(Model):
         self.bin_size = np.asarray(bin_size, dtype=float)
         self._obs = self.obs_noise.code()
         self.inject = float(inject)
+        if not f_max > 0:
+            raise ValueError(f"f_max must be > 0, got {f_max}")
+        self.f_max = float(f_max)
+        fixed = np.full(self.dim, np.nan) if side is None else np.broadcast_to(
+            np.asarray(side, dtype=float), (self.dim,)).copy()
+        if not np.all(np.isnan(fixed) | np.isin(fixed, (-1.0, 0.0, 1.0))):
+            raise ValueError(f"contact side must be -1, 0, +1 or nan (learn) per axis, got {side}")
+        self._learn, self._fixed = np.isnan(fixed), np.nan_to_num(fixed)
         self._minres = np.zeros(self.dim)
 
     def init(self, rng, n, y, u=None):
         u = self._u(u)
         X = np.empty((n, self.dim, 4))
-        X[..., 0] = rng.integers(-1, 2, (n, self.dim))
+        X[..., 0] = np.where(self._learn, rng.integers(-1, 2, (n, self.dim)), self._fixed)
         X[..., 1] = u + rng.uniform(-self.c_range, self.c_range, (n, self.dim))
         X[..., 2] = rng.uniform(*self.logk_range, (n, self.dim))
         X[..., 3] = self.b0 * rng.standard_normal((n, self.dim))
@@ -378,7 +386,7 @@ class ContactModel(Model):
         return u
 
     def _walk(self, dt):
-        return np.sqrt(self.q * dt), -math.expm1(-self.flip_rate * dt)
+        return np.sqrt(self.q * dt), np.where(self._learn, -math.expm1(-self.flip_rate * dt), 0.0)
 
     def sample(self, rng, X, dt, u=None):
         out = np.array(X, dtype=float, order="C")
@@ -393,23 +401,24 @@ class ContactModel(Model):
         X = np.ascontiguousarray(X, dtype=float)
         flat = X.reshape(-1, self.dim, 4)
         out = np.empty(flat.shape[:2])
-        K.contact_output(flat, np.asarray(self._u(u), dtype=float), self.eps, out)
+        K.contact_output(flat, np.asarray(self._u(u), dtype=float), self.eps, self.f_max, out)
         return out.reshape(X.shape[:-1])
 
     def loglik(self, X, y, u=None):
         lw = np.zeros(X.shape[:2])
-        K.contact_loglik(np.ascontiguousarray(X), y, self._u(u), lw, self._obs, self.eps, self._minres)
+        K.contact_loglik(np.ascontiguousarray(X), y, self._u(u), lw, self._obs, self.eps, self.f_max, self._minres)
         return lw
 
     def fused_step(self, rng, X, lw, w, ess, dt, y, u, thr, norm=True):
         sq, pflip = self._walk(dt)
-        return K.contact_pf_step(rng.state, X, lw, w, ess, y, self._u(u), sq, pflip, self._obs, self.eps, thr,
+        return K.contact_pf_step(rng.state, X, lw, w, ess, y, self._u(u), sq, pflip, self._obs, self.eps, self.f_max, thr,
                                  self._minres, norm)
 
     def rescue(self, rng, X, y, u):
         """Sensor resetting: on axes where no particle explains y within 3 sd, replace a fraction
-        `inject` of the particles by hypotheses that fit (u, y) exactly: side from the sign of y,
-        k from its prior, c = u - side * |y| / k.  Returns the axes touched (a heuristic mixture
+        `inject` of the particles by hypotheses that fit (u, y) exactly: half a hinge (side from
+        the sign of y, k from its prior, c = u - side * |y| / k), half a level (side 0, b = y:
+        friction-like axes).  Returns the axes touched (a heuristic mixture
         proposal that keeps the filter from locking onto 'no contact'; inject=0 turns it off)."""
         bad = np.flatnonzero(self._minres > 3.0 * math.sqrt(self.obs_var))
         m = int(math.ceil(self.inject * X.shape[0]))
@@ -421,14 +430,17 @@ class ContactModel(Model):
             ya = y[a] - self.obs_mean
             side = -1.0 if ya > 0 else 1.0
             logk = rng.uniform(*self.logk_range, m)
+            side = np.where(np.arange(m) % 2 == 0, side, 0.0)      # half of them: 'no hinge, level b = y'
+            if not self._learn[a]:
+                side[:] = self._fixed[a]
             X[rows, a, 0] = side
             X[rows, a, 1] = u[a] - side * abs(ya) / np.exp(logk)
             X[rows, a, 2] = logk
-            X[rows, a, 3] = 0.0
+            X[rows, a, 3] = np.where(side == 0.0, ya, 0.0)
         return bad
 
     def fused_predict(self, X, w, tau, u, out):
-        K.contact_predict(X, w, self._u(u), self.eps, out)
+        K.contact_predict(X, w, self._u(u), self.eps, self.f_max, out)
 
 
 _EMPTY = np.empty(0)

@@ -186,3 +186,14 @@ def test_metrics_errors_and_window():
     assert w["mse"] == pytest.approx(10.0) and w["n"] == 2
     with pytest.raises(ValueError, match="shape"):
         predict.metrics.errors(np.zeros(3), np.zeros(4))
+
+
+def test_contact_fixed_side_axes_and_force_bound():
+    """side=(nan, 0, 0): x learns the hinge, y/z are level-only; a hinge never exceeds f_max."""
+    p = predict.make("pf", model="contact", dim=3, side=(np.nan, 0, 0), q_b=10.0, seed=0)
+    u = np.array([0.30, 0.0, 0.05])
+    p.observe(0.0, [0.0, 0.0, 0.0], u)
+    assert np.all(p.X[:, 1:, 0] == 0) and set(np.unique(p.X[:, 0, 0])) <= {-1.0, 0.0, 1.0}
+    m = predict.models.ContactModel(dim=1, f_max=5.0, eps=1e-6)
+    X = np.array([[[1.0, 0.30, math.log(1e4), 0.0]]])
+    assert m.output(X, np.array([0.40]))[0, 0] == pytest.approx(-5.0)
