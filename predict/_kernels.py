@@ -280,10 +280,21 @@ def n_low(ess, thr, N):
 
 
 @njit(cache=True)
-def cv_pf_step(state, X, lw, w, ess, dt, y, L, jumps, obs, sgn, hg, eps, thr, norm):
-    """One fused observe: sample over dt, weight, normalise; returns the number of axes
-    whose ESS < thr*N (the caller then draws their offsets and calls resample_low), -1 = degenerate.
-    norm=False stops after the weights (large N: numpy's SIMD exp normalises faster)."""
+def _resample_fused(state, X, lw, w, ess, thr, buf, idx):
+    """Offsets from the same stream, in the order the generic path draws them (rng.random(c))."""
+    c = n_low(ess, thr, X.shape[0])
+    if c > 0 and buf.shape[0] == X.shape[0]:
+        uoff = np.empty(c)
+        fill_uniform(state, uoff)
+        resample_low(uoff, X, lw, w, ess, thr, buf, idx)
+    return c
+
+
+@njit(cache=True)
+def cv_pf_step(state, X, lw, w, ess, dt, y, L, jumps, obs, sgn, hg, eps, thr, norm, buf, idx):
+    """One fused observe: sample over dt, weight, normalise, systematic resampling of the axes
+    whose ESS < thr*N when buf is non-empty (else the caller resamples); returns their number,
+    -1 = degenerate.  norm=False stops after the weights (large N: numpy's SIMD exp is faster)."""
     Z = np.empty(2 * X.shape[0] * X.shape[1])
     fill_normal(state, Z)
     cv_sample(X, dt, L, Z, jumps)
@@ -292,11 +303,11 @@ def cv_pf_step(state, X, lw, w, ess, dt, y, L, jumps, obs, sgn, hg, eps, thr, no
         return 0
     if not normalise(lw, w, ess):
         return -1
-    return n_low(ess, thr, X.shape[0])
+    return _resample_fused(state, X, lw, w, ess, thr, buf, idx)
 
 
 @njit(cache=True)
-def contact_pf_step(state, X, lw, w, ess, y, u, sq, pflip, obs, eps, fmax, thr, minres, norm):
+def contact_pf_step(state, X, lw, w, ess, y, u, sq, pflip, obs, eps, fmax, thr, minres, norm, buf, idx):
     """Fused observe for the contact model (as cv_pf_step)."""
     n = X.shape[0] * X.shape[1]
     Z = np.empty(3 * n)
@@ -309,4 +320,4 @@ def contact_pf_step(state, X, lw, w, ess, y, u, sq, pflip, obs, eps, fmax, thr, 
         return 0
     if not normalise(lw, w, ess):
         return -1
-    return n_low(ess, thr, X.shape[0])
+    return _resample_fused(state, X, lw, w, ess, thr, buf, idx)

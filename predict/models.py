@@ -186,7 +186,8 @@ class MotionModel(Model):
 
     def _mats(self, dt):
         """(F, Q, L): transition, process covariance, Cholesky factor, cached for repeated dt."""
-        if dt != self._cache_dt:
+        c = self._cache_dt
+        if c is None or abs(dt - c) > 1e-12 * dt:     # jittery float gaps (t[k] - t[k-1]) still hit
             F = np.array([[1.0, dt], [0.0, 1.0]])
             q = self.q
             Q = q * np.array([[dt ** 3 / 3, dt ** 2 / 2], [dt ** 2 / 2, dt]])
@@ -262,7 +263,7 @@ class MotionModel(Model):
         return H
 
     # fused fast paths (ParticleFilter / ExtendedKalmanFilter use them when present)
-    def fused_step(self, rng, X, lw, w, ess, dt, y, u, thr, norm=True):
+    def fused_step(self, rng, X, lw, w, ess, dt, y, u, thr, norm, buf, idx):
         L = self._mats(dt)[2]
         if self.state_noise is None or dt <= 0:
             J = _EMPTY
@@ -270,7 +271,7 @@ class MotionModel(Model):
             J = np.ascontiguousarray(self.state_noise.sample_sum(rng.gen, dt / self.step, X.shape[0] * self.dim),
                                      dtype=float)
         return K.cv_pf_step(rng.state, X, lw, w, ess, dt, y, L, J, self._obs, self._sgn, self._hg, self.eps,
-                            thr, norm)
+                            thr, norm, buf, idx)
 
     def fused_predict(self, X, w, tau, u, out):
         K.cv_predict(X, w, tau, self._levy_mean(tau), self._sgn, self._hg, self.eps, out)
@@ -409,10 +410,10 @@ class ContactModel(Model):
         K.contact_loglik(np.ascontiguousarray(X), y, self._u(u), lw, self._obs, self.eps, self.f_max, self._minres)
         return lw
 
-    def fused_step(self, rng, X, lw, w, ess, dt, y, u, thr, norm=True):
+    def fused_step(self, rng, X, lw, w, ess, dt, y, u, thr, norm, buf, idx):
         sq, pflip = self._walk(dt)
         return K.contact_pf_step(rng.state, X, lw, w, ess, y, self._u(u), sq, pflip, self._obs, self.eps, self.f_max, thr,
-                                 self._minres, norm)
+                                 self._minres, norm, buf, idx)
 
     def rescue(self, rng, X, y, u):
         """Sensor resetting: on axes where no particle explains y within 3 sd, replace a fraction

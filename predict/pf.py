@@ -13,6 +13,9 @@ from .models import Model
 from .resample import RESAMPLERS, iid, kld_bound
 
 
+_NOBUF, _NOIDX = np.empty((0, 1)), np.empty(0, dtype=np.intp)
+
+
 class ParticleFilter(Predictor):
     """Paper's prediction-based PF: importance density = prior, Gaussian (or model) likelihood.
 
@@ -86,7 +89,15 @@ class ParticleFilter(Predictor):
         if self._use_fast:
             n = self.X.shape[0]
             norm = n < self._NUMPY_NORM
-            r = self.model.fused_step(self.rng, self.X, self.logw, self.w, self.ess, dt, y, u, self.ess_threshold, norm)
+            if self.adaptive or not norm:
+                buf, idx = _NOBUF, _NOIDX                 # resampling happens here, not in the kernel
+            else:
+                if self._buf is None or self._buf.shape[0] != n:
+                    self._buf = np.empty((n, self.X.shape[2]))
+                    self._idx = np.empty(n, dtype=np.intp)
+                buf, idx = self._buf, self._idx
+            r = self.model.fused_step(self.rng, self.X, self.logw, self.w, self.ess, dt, y, u,
+                                      self.ess_threshold, norm, buf, idx)
             if not norm:
                 self._weights(self.X, self.logw, y, u)
                 return
@@ -97,12 +108,6 @@ class ParticleFilter(Predictor):
                 self.resamples += 1
                 if self.adaptive:
                     self._kld_resample()
-                else:
-                    if self._buf is None or self._buf.shape[0] != n:
-                        self._buf = np.empty((n, self.X.shape[2]))
-                        self._idx = np.empty(n, dtype=np.intp)
-                    K.resample_low(self.rng.random(r), self.X, self.logw, self.w, self.ess, self.ess_threshold,
-                                   self._buf, self._idx)
             self._rescue(y, u)
             return
         X = self.model.sample(self.rng, self.X, dt, u)
