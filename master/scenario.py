@@ -382,8 +382,8 @@ def _parse_noise(r: _Reader, default: NoiseSpec) -> NoiseSpec:
 
 #: Defaults when a ``[noise.*]`` table is absent or partial (see docs/master.md).
 DEFAULT_NOISE = {
-    "motion": NoiseSpec(False, "gamma", 2.0, 3.0e-5, True),
-    "force": NoiseSpec(False, "gamma", 2.0, 3.0e-3, True),
+    "motion": NoiseSpec(False, "gamma", 2.0, 1 / 3 * 1e-3, True),   # beta = 3 per mm (docs/predict.md)
+    "force": NoiseSpec(False, "gamma", 2.0, 1 / 3, True),           # beta = 3 per N
 }
 
 

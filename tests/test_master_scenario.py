@@ -30,8 +30,8 @@ def test_lee2010_contents():
     assert 5e-5 <= sc.tremor.rms[0] <= sc.tremor.rms[1] <= 2e-4
     assert sc.noise_motion.enabled and sc.noise_force.enabled
     assert sc.noise["motion"].law == "gamma" and sc.noise_motion.shape == 2.0
-    assert sc.noise_motion.scale == 3e-5 and sc.noise_force.scale == 3e-3
-    assert sc.noise_force.std == pytest.approx(2 ** 0.5 * 3e-3)
+    assert sc.noise_motion.scale == pytest.approx(1 / 3 * 1e-3, rel=1e-4) and sc.noise_force.scale == pytest.approx(1 / 3, rel=1e-4)
+    assert sc.noise_force.std == pytest.approx(2 ** 0.5 / 3, rel=1e-4)
     assert not sc.operator.hand.enabled
     with pytest.raises(Exception):
         sc.duration = 3.0   # frozen
@@ -56,7 +56,7 @@ def test_minimal_file_defaults(tmp_path):
     sc, p = _load(tmp_path, BASE)
     assert sc.path == str(p)
     assert sc.motion_rate == 50.0 and sc.force_rate == 1000.0 and sc.scene == "lee2010"
-    assert not sc.noise_motion.enabled and sc.noise_motion.scale == 3e-5
+    assert not sc.noise_motion.enabled and sc.noise_motion.scale == pytest.approx(1 / 3 * 1e-3)
     assert sc.tremor.rms == (1e-4, 1e-4)
 
 
