@@ -40,10 +40,14 @@ class OfflineConfig:
     slave_predictor: str = "pf"
     master_predictor: str = "pf_contact"
     noise: bool = True                      # the scenario's sensor noise on/off
-    model_params: dict = field(default_factory=dict)
+    model_params: dict | None = None        # None: the cores' calibrated defaults
     keep_series: bool = False               # return the full logs (figures)
     slave_predictors: tuple[str, ...] | None = None    # subsets to run (default all)
     master_predictors: tuple[str, ...] | None = None
+
+
+def _params(cfg: OfflineConfig) -> dict:
+    return {} if cfg.model_params is None else {"model_params": cfg.model_params}
 
 
 def build_cores(cfg: OfflineConfig):
@@ -56,11 +60,11 @@ def build_cores(cfg: OfflineConfig):
                                          seed=cfg.seed, motion_period=1.0 / sc.motion_rate,
                                          force_period=1.0 / sc.force_rate, motion_noise=motion_noise,
                                          predictors=cfg.master_predictors,
-                                         model_params=cfg.model_params))
+                                         **_params(cfg)))
     slave = SlaveCore(SlaveConfig(scene=sc.scene, predictor=cfg.slave_predictor, particles=cfg.particles,
                                   seed=cfg.seed, motion_period=1.0 / sc.motion_rate,
                                   force_noise=force_noise, predictors=cfg.slave_predictors,
-                                  model_params=cfg.model_params))
+                                  **_params(cfg)))
     return sc, master, slave
 
 

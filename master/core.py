@@ -27,6 +27,11 @@ from predict.bank import PredictorBank, component_seed, standard_specs
 
 FORCE_GROUPS = {"all": slice(0, 3), "x": slice(0, 1)}
 
+#: Model parameters of the master's force predictors (calibrated on seeds ≥ 100 of the
+#: offline lee2010 run, never on the evaluation seeds; docs/calibration.md).
+DEFAULT_MODEL_PARAMS = {"force": {"side": (-1, 0, 0)},
+                        "contact": {"side": (float("nan"), 0, 0), "q_b": 10.0}}
+
 
 class PositionHistory:
     """The master's own recent positions, to know u at a (past) force sample time."""
@@ -69,7 +74,7 @@ class MasterConfig:
     stale_after: float = 0.05         # s without force -> start fading
     fade_time: float = 0.05           # s to fade to zero
     motion_noise: object | None = None
-    model_params: dict = field(default_factory=dict)
+    model_params: dict = field(default_factory=lambda: dict(DEFAULT_MODEL_PARAMS))
     predictors: tuple[str, ...] | None = None   # subset of pf_contact, pf, kf, ekf, hold (default all)
 
 

@@ -24,6 +24,10 @@ from slave.world import World
 
 MOTION_GROUPS = {"position": slice(0, 3), "roll": slice(3, 4), "x": slice(0, 1)}
 
+#: Model parameters of the slave's motion predictors (calibrated on seeds ≥ 100 of the
+#: offline lee2010 run, never on the evaluation seeds; docs/calibration.md).
+DEFAULT_MODEL_PARAMS: dict = {"motion": {}}
+
 
 @dataclass
 class SlaveConfig:
@@ -36,7 +40,7 @@ class SlaveConfig:
     hold_timeout: float = 0.2         # s without motion -> safe stop
     max_horizon: float = 0.3          # s past the newest sample beyond which we hold
     force_noise: object | None = None  # a predict.models noise law with .sample(rng, size), or None
-    model_params: dict = field(default_factory=dict)
+    model_params: dict = field(default_factory=lambda: dict(DEFAULT_MODEL_PARAMS))
     predictors: tuple[str, ...] | None = None   # subset of pf, kf, ekf, hold (default all)
 
 
