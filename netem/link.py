@@ -48,6 +48,13 @@ def _resolve(sock: socket.socket, peer) -> tuple:
     return tuple(infos[0][4][:2])
 
 
+#: Offset errors above this are corrected at once (a step), smaller ones slewed.
+STEP_NS = 20_000_000
+#: Largest rate of change of the applied offset (5 %: 50 µs per ms, so a 1 kHz
+#: stream's converted sample times never run backwards).
+SLEW = 0.05
+
+
 class Link:
     """One side of a master/slave link over a UDP socket.
 
@@ -124,6 +131,8 @@ class Link:
         self._sync: collections.deque = collections.deque(maxlen=self._sync_window)
         self._best: tuple | None = None
         self.offset_ns = 0
+        self.applied_offset_ns = 0
+        self._applied_at: int | None = None
         self.rtt_ns = 0
         self.sync_samples = 0
 
@@ -144,8 +153,16 @@ class Link:
         return self._peer_fixed if self._peer_fixed is not None else self.peer_addr
 
     def to_local_ns(self, remote_ns: int) -> int:
-        """A time on the peer's clock expressed on ours (offset_ns = remote - local; 0 until synced)."""
-        return int(remote_ns) - self.offset_ns
+        """A time on the peer's clock expressed on ours, with the slewed offset (0 until synced).
+
+        ``offset_ns`` (the best raw estimate) jumps by tens of µs whenever the
+        min-RTT sample leaves the window; applied directly, that would make a
+        1 kHz stream's sample times run backwards now and then, and predictors
+        drop such samples as late. So the applied offset steps only on the first
+        estimate or an error over ``STEP_NS`` (like NTP's step threshold) and
+        otherwise slews by at most ``SLEW`` of the elapsed time.
+        """
+        return int(remote_ns) - self.applied_offset_ns
 
     def stats(self) -> dict:
         """Counters for a run summary."""
@@ -155,7 +172,7 @@ class Link:
                 "received": self.received, "accepted": self.accepted, "lost": self.lost,
                 "out_of_order": self.out_of_order, "socket_errors": self.socket_errors,
                 "peer_restarts": self.peer_restarts, "resyncs": self.resyncs, "rejected": dict(self.rejected),
-                "offset_ns": self.offset_ns, "rtt_ns": self.rtt_ns, "sync_samples": self.sync_samples,
+                "offset_ns": self.offset_ns, "applied_offset_ns": self.applied_offset_ns, "rtt_ns": self.rtt_ns, "sync_samples": self.sync_samples,
                 "keyed": self.keyed}
 
     # ------------------------------------------------------------------ send
@@ -355,6 +372,16 @@ class Link:
         self._best = best
         self.rtt_ns, self.offset_ns = best
         self.sync_samples += 1
+        self._slew(t4)
+
+    def _slew(self, now: int) -> None:
+        err = self.offset_ns - self.applied_offset_ns
+        if self._applied_at is None or abs(err) > STEP_NS:
+            self.applied_offset_ns = self.offset_ns
+        else:
+            limit = int(SLEW * max(0, now - self._applied_at))
+            self.applied_offset_ns += max(-limit, min(limit, err))
+        self._applied_at = now
 
 
 def bench(n: int = 20_000) -> list[dict]:

@@ -101,6 +101,9 @@ def run(argv=None) -> int:
                 session = msg.session
                 t_s = link.to_local_ns(msg.sample_time_ns) / 1e9
                 delays.add(now - t_s)
+                if now - t_s > 1.0 and delays.n < 50:
+                    log.warning("motion sample %d is %.0f ms old (offset estimate %.1f ms, rtt %.1f ms)",
+                                msg.seq, (now - t_s) * 1e3, link.offset_ns / 1e6, link.rtt_ns / 1e6)
                 tel.put("link/delay_ms", now, (now - t_s) * 1e3)
                 core.on_motion(t_s, now, msg.values, msg.truth)
                 tel.put("motion/received", t_s, msg.values)
