@@ -32,11 +32,39 @@ def delay_tracker() -> DelayTracker:
     return DelayTracker()
 
 
-def link_summary(link, bank) -> dict:
-    """The summary's receive-side sample counters (the remote stream this side predicts)."""
-    return {"received": link.accepted, "lost": link.lost, "late": bank.ignored,
+def link_summary(link, bank, received: int) -> dict:
+    """The summary's receive-side sample counters (the remote stream this side predicts).
+
+    ``received`` counts the stream's samples (the link's ``accepted`` also counts HELLO/BYE).
+    """
+    return {"received": received, "lost": link.lost, "late": bank.ignored,
             "out_of_order": link.out_of_order}
 
 
 def run_loop_summary(pacer, stop) -> dict:
     return {"loop": pacer.stats.summary(), "stopped_by": stop.signal or "duration"}
+
+
+class SampleClock:
+    """Remote sample times on the local clock, kept increasing within a peer session.
+
+    The link's applied offset slews by up to 5 % of the elapsed time; when two
+    samples were taken close together (a late tick followed by an on-time one)
+    and the receiver was briefly stalled, that slew could otherwise order them
+    backwards on our clock and a predictor would drop the newer one as late.
+    """
+
+    def __init__(self):
+        self.session = None
+        self.last_remote = None
+        self.last_local = None
+
+    def local(self, link, msg) -> float:
+        t = link.to_local_ns(msg.sample_time_ns)
+        if msg.session != self.session:
+            self.session, self.last_remote, self.last_local = msg.session, None, None
+        if self.last_remote is not None and msg.sample_time_ns > self.last_remote and t <= self.last_local:
+            t = self.last_local + 1            # 1 ns later: order kept, time bent by < the slew
+        if self.last_remote is None or msg.sample_time_ns > self.last_remote:
+            self.last_remote, self.last_local = msg.sample_time_ns, t
+        return t / 1e9

@@ -32,7 +32,7 @@ def parse_args(argv):
 def run(argv=None) -> int:
     args = parse_args(argv)
     shell.setup_logging(args.log_level, "master")
-    from dashboards.live import delay_tracker, link_summary, run_loop_summary
+    from dashboards.live import SampleClock, delay_tracker, link_summary, run_loop_summary
     from master.core import MasterConfig, MasterCore
     from master.scenario import load_scenario
     from netem.link import Kind, Link
@@ -71,6 +71,8 @@ def run(argv=None) -> int:
     stop = shell.StopFlag()
     pacer = Pacer(1.0 / core.cfg.dt, clock=clock)
     delays = delay_tracker()
+    sample_clock = SampleClock()
+    received = 0
     sent = 0
     session = None
     end_ns = int((t0 + duration) * 1e9)
@@ -84,11 +86,12 @@ def run(argv=None) -> int:
             for msg in link.receive():
                 if msg.kind != Kind.FORCE:
                     continue
+                received += 1
                 if session is not None and msg.session != session:
                     log.info("slave session changed (%x -> %x): predictors reset", session, msg.session)
                     core.reset_session()
                 session = msg.session
-                t_s = link.to_local_ns(msg.sample_time_ns) / 1e9
+                t_s = sample_clock.local(link, msg)
                 delays.add(now - t_s)
                 core.on_force(t_s, now, msg.values, msg.truth)
                 tel.put("force/received", t_s, msg.values)
@@ -118,7 +121,7 @@ def run(argv=None) -> int:
         link.bye()
         summary = core.summary()
         summary.update(run_loop_summary(pacer, stop))
-        summary["samples"] = {"sent": sent, **link_summary(link, core.bank)}
+        summary["samples"] = {"sent": sent, **link_summary(link, core.bank, received)}
         summary["link"] = {"rejected": dict(link.rejected), **link.stats()}
         summary["delay_ms"] = delays.summary()
         summary["device"] = core.device.stats() if hasattr(core.device, "stats") else {}

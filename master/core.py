@@ -119,7 +119,7 @@ class MasterCore:
     # -- inputs -------------------------------------------------------------
     def on_force(self, sample_time: float, arrival: float, values, truth=None) -> bool:
         """One force sample (master-clock times). Non-finite values are rejected and counted."""
-        values = np.asarray(values, dtype=float)
+        values = np.array(values, dtype=float)    # writable copy: datagram views are read-only (and numba would compile anew)
         if values.shape != (3,) or not np.all(np.isfinite(values)):
             self.rejected_values += 1
             return False

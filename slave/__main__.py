@@ -49,7 +49,7 @@ def parse_args(argv):
 def run(argv=None) -> int:
     args = parse_args(argv)
     shell.setup_logging(args.log_level, "slave")
-    from dashboards.live import delay_tracker, link_summary, run_loop_summary
+    from dashboards.live import SampleClock, delay_tracker, link_summary, run_loop_summary
     from master.scenario import load_scenario
     from netem.link import Kind, Link
     from slave.core import SlaveConfig, SlaveCore
@@ -84,6 +84,8 @@ def run(argv=None) -> int:
     stop = shell.StopFlag()
     pacer = Pacer(1.0 / core.cfg.dt, clock=clock)
     delays = delay_tracker()
+    sample_clock = SampleClock()
+    received = 0
     sent = 0
     session = None
     end_ns = None if args.duration is None else pacer.start_ns + int(args.duration * 1e9)
@@ -95,11 +97,12 @@ def run(argv=None) -> int:
             for msg in link.receive():
                 if msg.kind != Kind.MOTION:
                     continue
+                received += 1
                 if session is not None and msg.session != session:
                     log.info("master session changed (%x -> %x): predictors reset", session, msg.session)
                     core.reset_session()
                 session = msg.session
-                t_s = link.to_local_ns(msg.sample_time_ns) / 1e9
+                t_s = sample_clock.local(link, msg)
                 delays.add(now - t_s)
                 if now - t_s > 1.0 and delays.n < 50:
                     log.warning("motion sample %d is %.0f ms old (offset estimate %.1f ms, rtt %.1f ms)",
@@ -135,7 +138,7 @@ def run(argv=None) -> int:
             link.bye()
         summary = core.summary()
         summary.update(run_loop_summary(pacer, stop))
-        summary["samples"] = {"sent": sent, **link_summary(link, core.bank)}
+        summary["samples"] = {"sent": sent, **link_summary(link, core.bank, received)}
         summary["link"] = {"rejected": dict(link.rejected), **link.stats()}
         summary["delay_ms"] = delays.summary()
         summary["seed"] = args.seed

@@ -71,7 +71,7 @@ class SlaveCore:
     # -- inputs -------------------------------------------------------------
     def on_motion(self, sample_time: float, arrival: float, values, truth=None) -> bool:
         """One motion sample (slave-clock times). Non-finite values are rejected and counted."""
-        values = np.asarray(values, dtype=float)
+        values = np.array(values, dtype=float)    # writable copy: datagram views are read-only (and numba would compile anew)
         if values.shape != (4,) or not np.all(np.isfinite(values)):
             self.rejected_values += 1
             return False
