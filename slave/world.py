@@ -46,14 +46,15 @@ class WorldParams:
     """Physical and controller constants (SI). Defaults are the documented ones."""
 
     # arm bodies (uniform rods)
-    m1: float = 0.4
-    m2: float = 0.2
+    m1: float = 0.2
+    m2: float = 0.1
     # Cartesian impedance in the plane
     k_xy: float = 200.0            # N/m
     d_xy: float = 12.0             # N s/m, on the velocity error
     b_joint: float = 0.02          # N m s/rad joint damping (on qd, absolute)
     tau_max: tuple = (4.0, 2.5)    # N m, J1 and J2
     v_cmd_tau: float = 0.005       # s, low-pass of the finite-difference command velocity
+    v_cmd_window: float = 0.02     # s, window of that difference (the master's 50 Hz period; dt = 1-step)
     # fingertip
     tip_radius: float = 0.003
     tip_mass: float = 0.01
@@ -183,6 +184,9 @@ class World:
         self._last_cmd = None
         self._v_cmd = [0.0, 0.0, 0.0]
         self._a_cmd = self.dt / (p.v_cmd_tau + self.dt) if p.v_cmd_tau > 0 else 1.0
+        self._n_win = max(1, int(round(p.v_cmd_window / self.dt)))
+        self._hist = None
+        self._hist_i = 0
         self._force = [0.0, 0.0, 0.0]
         self._f_alpha = self.dt / (p.force_tau + self.dt) if p.force_tau > 0 else 0.0
         self._tip_on = True
@@ -283,13 +287,21 @@ class World:
             vx, vy, vz = float(target_velocity[0]), float(target_velocity[1]), float(target_velocity[2])
         elif self._last_cmd is None:
             vx = vy = vz = 0.0
+            self._hist = [(xd, yd, zd)] * self._n_win
         else:
-            lx, ly, lz = self._last_cmd
+            # difference over a v_cmd_window (20 ms = the master's motion period) window:
+            # a 50 Hz staircase (hold-last prediction) or 50 Hz jitter gives no velocity
+            # spikes (zeros at the window's harmonics); then the v_cmd_tau low-pass
+            hist, i = self._hist, self._hist_i
+            ox, oy, oz = hist[i]
+            hist[i] = (xd, yd, zd)
+            self._hist_i = (i + 1) % self._n_win
+            inv = 1.0 / (self._n_win * dt)
             a = self._a_cmd
             v = self._v_cmd
-            v[0] += a * ((xd - lx) / dt - v[0])
-            v[1] += a * ((yd - ly) / dt - v[1])
-            v[2] += a * ((zd - lz) / dt - v[2])
+            v[0] += a * ((xd - ox) * inv - v[0])
+            v[1] += a * ((yd - oy) * inv - v[1])
+            v[2] += a * ((zd - oz) * inv - v[2])
             vx, vy, vz = v
         self._last_cmd = (xd, yd, zd)
 
