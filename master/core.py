@@ -22,15 +22,16 @@ import numpy as np
 from dashboards.evaluation import StreamEvaluator
 from master.device import DeviceMap, HapticDevice
 from master.operator import Operator
-from predict.bank import PredictorBank, component_seed, standard_specs
+from predict.bank import PredictorBank, component_seed, standard_specs, with_predictor as _with
 
 
 FORCE_GROUPS = {"all": slice(0, 3), "x": slice(0, 1)}
 
 #: Model parameters of the master's force predictors (calibrated on seeds ≥ 100 of the
 #: offline lee2010 run, never on the evaluation seeds; docs/calibration.md).
-DEFAULT_MODEL_PARAMS = {"force": {"side": (-1, 0, 0)},
-                        "contact": {"side": (float("nan"), 0, 0), "q_b": 10.0}}
+DEFAULT_MODEL_PARAMS = {"force": {"side": (-1, 0, 0), "q": 10.0},
+                        "contact": {"side": (float("nan"), 0, 0), "f_max": 10.0, "k_min": 100.0,
+                                    "k_max": 600.0, "q_c": 1e-6, "q_b": 1.0, "lag": 0.0}}
 
 
 class PositionHistory:
@@ -88,7 +89,7 @@ class MasterCore:
         self.operator = Operator.from_scenario(scenario, seed=component_seed(cfg.seed, "master.operator"))
         self.device = HapticDevice()
         self.map = DeviceMap.from_scenario(scenario)
-        self.bank = PredictorBank(standard_specs("force", with_contact=True, only=cfg.predictors), dim=3,
+        self.bank = PredictorBank(standard_specs("force", with_contact=True, only=_with(cfg.predictors, cfg.predictor)), dim=3,
                                   particles=cfg.particles, seed=cfg.seed, model_params=cfg.model_params)
         if cfg.predictor not in self.bank.names:
             raise ValueError(f"unknown predictor {cfg.predictor!r}; choose from {self.bank.names}")

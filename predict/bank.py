@@ -50,6 +50,11 @@ def standard_specs(model: str, with_contact: bool = False, only=None) -> dict[st
     return specs
 
 
+def with_predictor(only, name: str):
+    """A subset that always contains the predictor in charge (None = all)."""
+    return None if only is None else tuple(dict.fromkeys((name, *only)))
+
+
 class PredictorBank:
     """Named predictors observing one stream; ``predict_all`` gives each one's estimate."""
 

@@ -19,14 +19,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dashboards.evaluation import StreamEvaluator
-from predict.bank import PredictorBank, component_seed, standard_specs
+from predict.bank import PredictorBank, component_seed, standard_specs, with_predictor as _with
 from slave.world import World
 
 MOTION_GROUPS = {"position": slice(0, 3), "roll": slice(3, 4), "x": slice(0, 1)}
 
 #: Model parameters of the slave's motion predictors (calibrated on seeds ≥ 100 of the
 #: offline lee2010 run, never on the evaluation seeds; docs/calibration.md).
-DEFAULT_MODEL_PARAMS: dict = {"motion": {}}
+DEFAULT_MODEL_PARAMS: dict = {"motion": {"q": 0.1}}
 
 
 @dataclass
@@ -50,7 +50,7 @@ class SlaveCore:
     def __init__(self, cfg: SlaveConfig):
         self.cfg = cfg
         self.world = World(scene=cfg.scene, dt=cfg.dt, seed=cfg.seed)
-        self.bank = PredictorBank(standard_specs("motion", only=cfg.predictors), dim=4, particles=cfg.particles,
+        self.bank = PredictorBank(standard_specs("motion", only=_with(cfg.predictors, cfg.predictor)), dim=4, particles=cfg.particles,
                                   seed=cfg.seed, model_params=cfg.model_params)
         if cfg.predictor not in self.bank.names:
             raise ValueError(f"unknown predictor {cfg.predictor!r}; choose from {self.bank.names}")

@@ -1,0 +1,149 @@
+"""The whole system: master, netem proxy, slave (and recorder) as real processes
+over loopback UDP, the offline driver, and their agreement.
+
+The live runs go through ``python -m dashboards demo`` (what the README's main
+command runs), on free ephemeral ports on 127.0.0.1, bounded in time.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dashboards.offline import OfflineConfig, run as run_offline
+
+ENV = dict(os.environ, CI="1", RUST_LOG="error")
+DEMO_TIMEOUT = 150
+
+
+def run_demo(tmp: Path, *extra: str) -> dict:
+    p = subprocess.run([sys.executable, "-m", "dashboards", "demo", "--out", str(tmp), *extra],
+                       capture_output=True, text=True, timeout=DEMO_TIMEOUT, env=ENV)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    (run_dir,) = [d for d in tmp.iterdir() if d.is_dir()]
+    assert (run_dir / "summary.md").read_text().startswith("# telepredict run")
+    return {"dir": run_dir, "metrics": json.loads((run_dir / "metrics.json").read_text()), "stdout": p.stdout}
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory):
+    """One 5 s lee2010 run without the recorder (its numbers are asserted below)."""
+    return run_demo(tmp_path_factory.mktemp("live"), "--no-record")
+
+
+def rmse(side: dict, name: str, mode: str = "full") -> float:
+    return side["predictors"][name][mode]["rmse"]
+
+
+@pytest.mark.slow
+def test_live_run_delivers_the_streams_through_the_proxy(live):
+    m = live["metrics"]
+    master, slave, netem = m["master"], m["slave"], m["netem"]
+    # no loss configured: every datagram the proxy saw was forwarded, no sequence gaps
+    assert netem["up"]["lost"] == 0 and netem["down"]["lost"] == 0
+    # force: 1 kHz for the master's 5 s, less the first samples' round trip (the slave starts
+    # sending when the first motion arrives); the slave's tail after the master stopped is not counted
+    expected = 1000 * master["duration_s"] - 2 * slave["delay_ms"]["mean"]
+    assert master["samples"]["received"] >= 0.99 * expected
+    assert master["samples"]["lost"] <= 0.01 * master["samples"]["received"]
+    assert slave["samples"]["received"] >= 0.99 * master["samples"]["sent"]
+    assert master["samples"]["sent"] == pytest.approx(250, abs=3)                       # 50 Hz × 5 s
+    # the delay seen end to end is the lee2010 preset's (mean ≈ 63 ms, max ≈ 132 ms) plus loop time
+    for side in (master, slave):
+        d = side["delay_ms"]
+        assert 40 < d["mean"] < 100 and d["max"] < 250, d
+    # the tip meets the wall
+    assert slave["contact"]["max_force_n"] > 0.5
+    assert slave["contact"]["ticks"] > 200
+
+
+@pytest.mark.slow
+def test_live_predictors_beat_hold_last(live):
+    master, slave = live["metrics"]["master"], live["metrics"]["slave"]
+    assert rmse(slave, "pf") < rmse(slave, "hold")
+    assert rmse(master, "pf_contact") < rmse(master, "hold")
+
+
+@pytest.mark.slow
+def test_live_run_agrees_with_offline(live):
+    """Same cores, same delay model: the live run's figures lie within the spread of offline seeds."""
+    offline = [run_offline(OfflineConfig(seed=s, slave_predictors=("hold", "kf"),
+                                         master_predictors=("hold",), master_predictor="hold"))
+               for s in range(4)]
+    for key, get in (("motion hold RMSE", lambda r: rmse(r["slave"], "hold")),
+                     ("motion kf RMSE", lambda r: rmse(r["slave"], "kf")),
+                     ("force hold RMSE", lambda r: rmse(r["master"], "hold")),
+                     ("motion delay mean", lambda r: r["slave"]["delay_ms"]["mean"])):
+        ref = np.array([get(r) for r in offline])
+        got = get(live["metrics"])
+        lo, hi = ref.min() * 0.6, ref.max() * 1.6
+        assert lo <= got <= hi, f"{key}: live {got:.4g} outside offline [{ref.min():.4g}, {ref.max():.4g}] ±60 %"
+
+
+@pytest.mark.slow
+def test_demo_with_recorder_writes_a_verified_recording(tmp_path):
+    from test_dashboards_loopback import rows_per_entity, verify
+    res = run_demo(tmp_path, "--duration", "2")
+    rrd = res["dir"] / "session.rrd"
+    verify(rrd)
+    rows, static = rows_per_entity(rrd)
+    for entity in ("/master/force/pred/pf_contact", "/slave/motion/pred/pf", "/slave/arm/points",
+                   "/netem/delay/up_ms", "/netem/delay/down_ms", "/master/motion/sent"):
+        assert rows.get(entity, 0) > 0, f"{entity} missing; have {sorted(rows)}"
+    assert rows["/master/motion/sent"] == pytest.approx(100, abs=3)       # 50 Hz × 2 s
+    assert any(s.startswith("/world/scene") for s in static)
+    assert "Recording:" in res["stdout"]
+
+
+def test_offline_driver_is_deterministic_and_scores_every_predictor():
+    cfg = OfflineConfig(seed=3, duration=1.2)
+    a, b = run_offline(cfg), run_offline(cfg)
+    for side in ("master", "slave"):
+        assert a[side]["predictors"] == b[side]["predictors"]
+    assert set(a["master"]["predictors"]) == {"pf_contact", "pf", "kf", "ekf", "hold"}
+    assert set(a["slave"]["predictors"]) == {"pf", "kf", "ekf", "hold"}
+    c = run_offline(OfflineConfig(seed=4, duration=1.2))
+    assert c["slave"]["predictors"] != a["slave"]["predictors"]
+
+
+def test_offline_driver_applies_loss_from_the_spec():
+    r = run_offline(OfflineConfig(seed=1, duration=2.0, preset=None, both="delay 20ms loss 30%",
+                                  slave_predictors=("hold",), master_predictors=("hold",),
+                                  master_predictor="hold", slave_predictor="hold"))
+    sent, got = r["master"]["samples"]["sent"], r["slave"]["samples"]["received"]
+    # 100 motion samples at 30 % loss: binomial sd ≈ 4.6; allow 4 sd
+    assert abs((sent - got) - 0.3 * sent) < 4 * np.sqrt(sent * 0.3 * 0.7) + 1
+    assert r["slave"]["delay_ms"]["max"] == pytest.approx(20, abs=1.5)
+
+
+def test_experiment_tiny_sweep_writes_report(tmp_path):
+    out = tmp_path / "t2"
+    p = subprocess.run([sys.executable, "-m", "dashboards", "experiment", "table2", "--seeds", "2",
+                        "--particles", "50", "100", "--duration", "1", "--jobs", "2", "--out", str(out)],
+                       capture_output=True, text=True, timeout=300, env=ENV)
+    assert p.returncode == 0, p.stderr[-2000:]
+    res = json.loads((out / "results.json").read_text())
+    assert [r["particles"] for r in res["rows"]] == [50, 100]
+    assert all(r["motion_x_one_step_mm"]["n"] == 2 for r in res["rows"])
+    assert (out / "table2.png").stat().st_size > 1000
+    assert "| 100 |" in (out / "report.md").read_text()
+
+
+@pytest.mark.parametrize("argv", [
+    ["slave", "--listen", "nonsense"],
+    ["slave", "--listen", "127.0.0.1:99999"],
+    ["master", "--connect", "127.0.0.1:9", "--particles", "-3"],
+    ["master", "--connect", "127.0.0.1:9", "--scenario", "no-such-scenario"],
+    ["dashboards", "demo", "--duration", "-1"],
+    ["dashboards", "experiment", "table2", "--seeds", "0"],
+])
+def test_bad_arguments_exit_2_with_one_line(argv):
+    p = subprocess.run([sys.executable, "-m", *argv], capture_output=True, text=True, timeout=60, env=ENV)
+    assert p.returncode == 2, (p.returncode, p.stderr)
+    assert "Traceback" not in p.stderr
+    assert "error" in p.stderr.lower()
