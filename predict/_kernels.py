@@ -145,58 +145,60 @@ def ekf2_predict(x, tau, lmean, sgn, hg, eps, out):
 
 # ----------------------------------------------------------------- input-aware contact
 @njit(cache=True, inline="always")
-def contact_force(side, c, logk, b, u, eps, fmax):
+def contact_force(side, c, logk, b, u, eps, fmax, fr):
+    """side != 0: a one-sided hinge, f = -side * min(k eps softplus(side (u - c) / eps), fmax): its sign is
+    fixed (the obstacle can only push the tip out, never pull).  side == 0: a level b plus Coulomb
+    friction, f = b - mu * fr with mu stored in the log-stiffness slot and fr = |f_n| * tanh(v / v_s)."""
     if side == 0.0:
-        return b
-    return b - side * min(math.exp(logk) * eps * softplus(side * (u - c) / eps), fmax)
+        return b - abs(logk) * fr
+    return -side * min(math.exp(logk) * eps * softplus(side * (u - c) / eps), fmax)
 
 
 @njit(cache=True)
 def contact_sample(X, sq, pflip, Z, U):
-    """In place: Gaussian random walks (Z: >= 3*N*A normals); side redrawn where U < pflip[axis].
-
-    U/pflip is uniform given U < pflip, so the same uniform picks the new side.
-    """
+    """In place: Gaussian random walks (sq: (A, 3) sds per axis; Z: >= 3*N*A normals); side redrawn
+    where U < pflip[axis] (U/pflip is uniform given U < pflip, so the same uniform picks the new side).
+    mu (the log-k slot of a friction axis) is kept >= 0."""
     N, A, _ = X.shape
     for i in range(N):
         for a in range(A):
             j = i * A + a
-            X[i, a, 1] += sq[0] * Z[3 * j]
-            X[i, a, 2] += sq[1] * Z[3 * j + 1]
-            X[i, a, 3] += sq[2] * Z[3 * j + 2]
+            X[i, a, 1] += sq[a, 0] * Z[3 * j]
+            X[i, a, 2] += sq[a, 1] * Z[3 * j + 1]
+            X[i, a, 3] += sq[a, 2] * Z[3 * j + 2]
             if U[j] < pflip[a]:
                 X[i, a, 0] = min(float(int(U[j] / pflip[a] * 3.0)), 2.0) - 1.0
 
 
 @njit(cache=True)
-def contact_output(X, u, eps, fmax, out):
+def contact_output(X, u, eps, fmax, fr, out):
     N, A, _ = X.shape
     for i in range(N):
         for a in range(A):
-            out[i, a] = contact_force(X[i, a, 0], X[i, a, 1], X[i, a, 2], X[i, a, 3], u[a], eps, fmax)
+            out[i, a] = contact_force(X[i, a, 0], X[i, a, 1], X[i, a, 2], X[i, a, 3], u[a], eps, fmax, fr[a])
 
 
 @njit(cache=True)
-def contact_loglik(X, y, u, lw, obs, eps, fmax, minres):
+def contact_loglik(X, y, u, lw, obs, eps, fmax, fr, minres):
     """lw += log p(y | x, u); minres[a] = smallest |residual| on axis a (for rescue)."""
     N, A, _ = X.shape
     for a in range(A):
         minres[a] = math.inf
     for i in range(N):
         for a in range(A):
-            r = y[a] - contact_force(X[i, a, 0], X[i, a, 1], X[i, a, 2], X[i, a, 3], u[a], eps, fmax)
+            r = y[a] - contact_force(X[i, a, 0], X[i, a, 1], X[i, a, 2], X[i, a, 3], u[a], eps, fmax, fr[a])
             lw[i, a] += noise_logpdf(r, obs)
             if abs(r) < minres[a]:
                 minres[a] = abs(r)
 
 
 @njit(cache=True)
-def contact_predict(X, w, u, eps, fmax, out):
+def contact_predict(X, w, u, eps, fmax, fr, out):
     N, A, _ = X.shape
     for a in range(A):
         acc = 0.0
         for i in range(N):
-            acc += w[i, a] * contact_force(X[i, a, 0], X[i, a, 1], X[i, a, 2], X[i, a, 3], u[a], eps, fmax)
+            acc += w[i, a] * contact_force(X[i, a, 0], X[i, a, 1], X[i, a, 2], X[i, a, 3], u[a], eps, fmax, fr[a])
         out[a] = acc
 
 
@@ -307,7 +309,7 @@ def cv_pf_step(state, X, lw, w, ess, dt, y, L, jumps, obs, sgn, hg, eps, thr, no
 
 
 @njit(cache=True)
-def contact_pf_step(state, X, lw, w, ess, y, u, sq, pflip, obs, eps, fmax, thr, minres, norm, buf, idx):
+def contact_pf_step(state, X, lw, w, ess, y, u, sq, pflip, obs, eps, fmax, fr, thr, minres, norm, buf, idx):
     """Fused observe for the contact model (as cv_pf_step)."""
     n = X.shape[0] * X.shape[1]
     Z = np.empty(3 * n)
@@ -315,7 +317,7 @@ def contact_pf_step(state, X, lw, w, ess, y, u, sq, pflip, obs, eps, fmax, thr, 
     U = np.empty(n)
     fill_uniform(state, U)
     contact_sample(X, sq, pflip, Z, U)
-    contact_loglik(X, y, u, lw, obs, eps, fmax, minres)
+    contact_loglik(X, y, u, lw, obs, eps, fmax, fr, minres)
     if not norm:
         return 0
     if not normalise(lw, w, ess):

@@ -335,12 +335,13 @@ class ForceModel(MotionModel):
 class ContactModel(Model):
     """Input-aware environment model: force = function of the receiver's own position u.
 
-    Per axis, state (side, c, log k, b): side in {-1, 0, +1} (obstacle on the +/- side of
-    the plane u = c, or no contact on this axis), c contact location (m), k stiffness (N/m),
-    b slowly varying offset (N).  f(u) = b - side * k * eps * softplus(side (u - c) / eps).
-    Parameters diffuse as Gaussian random walks (q_c, q_logk, q_b per second); side is
-    redrawn uniformly at rate `flip_rate`.  The PF learns them from (u at sample time,
-    delayed force) pairs and predicts the force for the current u.
+    Per axis, state (side, c, log k, b).  side != 0 (obstacle on the +/- side of the plane u = c): a
+    one-sided hinge f = -side * min(k eps softplus(side (u_eff - c) / eps), f_max) whose sign is fixed
+    (a wall pushes, never pulls); side = 0: a level b plus, on friction axes, Coulomb friction
+    -mu |f_n| tanh(v / v_slip) (mu in the log-k slot, f_n the normal force of the hinge axis, v the
+    velocity of u along the axis).  u_eff = u - lag * v (the remote tip follows u with a lag).
+    A learned side is committed after `commit_n` consecutive clear samples of one sign and never
+    changes after that (no flips on release transients).  See docs/predict.md.
     """
 
     name = "contact"
@@ -349,14 +350,17 @@ class ContactModel(Model):
     state_names = ("side", "location", "log_stiffness", "offset")
 
     def __init__(self, dim=1, sigma=0.5, obs_noise=None, q_c=1e-5, q_logk=0.1, q_b=0.01,
-                 flip_rate=0.05, c_range=0.05, k_min=100.0, k_max=1e4, b0=0.2, eps=2e-4, inject=0.05, f_max=20.0, side=None,
+                 flip_rate=0.0, c_range=0.05, k_min=100.0, k_max=1e4, b0=0.2, eps=2e-4, inject=0.05, f_max=20.0,
+                 side=None, friction=True, mu_max=1.0, q_mu=0.01, v_slip=0.005, lag=0.0, commit_n=10,
                  bin_size=(1.0, 1e-3, 0.1, 0.05)):
         super().__init__(dim, _noise(obs_noise, sigma))
         if not (0 < k_min < k_max):
             raise ValueError(f"need 0 < k_min < k_max, got {k_min}, {k_max}")
         self.q = np.array([q_c, q_logk, q_b], dtype=float)
-        if np.any(self.q < 0):
-            raise ValueError("q_c, q_logk, q_b must be >= 0")
+        if np.any(self.q < 0) or q_mu < 0:
+            raise ValueError("q_c, q_logk, q_b, q_mu must be >= 0")
+        if not (v_slip > 0 and lag >= 0 and mu_max >= 0 and commit_n >= 1):
+            raise ValueError("need v_slip > 0, lag >= 0, mu_max >= 0, commit_n >= 1")
         self.flip_rate, self.c_range, self.b0, self.eps = float(flip_rate), float(c_range), float(b0), float(eps)
         self.logk_range = (math.log(k_min), math.log(k_max))
         self.bin_size = np.asarray(bin_size, dtype=float)
@@ -369,16 +373,60 @@ class ContactModel(Model):
             np.asarray(side, dtype=float), (self.dim,)).copy()
         if not np.all(np.isnan(fixed) | np.isin(fixed, (-1.0, 0.0, 1.0))):
             raise ValueError(f"contact side must be -1, 0, +1 or nan (learn) per axis, got {side}")
-        self._learn, self._fixed = np.isnan(fixed), np.nan_to_num(fixed)
+        self._learn0, self._fixed0 = np.isnan(fixed), np.nan_to_num(fixed)
+        # friction axes: fixed side 0, with a hinge axis (learned or fixed non-zero) to take |f_n| from
+        hinge_axes = np.flatnonzero(self._learn0 | (self._fixed0 != 0))
+        self._normal = int(hinge_axes[0]) if hinge_axes.size else -1
+        self._fric = (~self._learn0) & (self._fixed0 == 0) & bool(friction) & (self._normal >= 0)
+        self.mu_max, self.q_mu, self.v_slip, self.lag = float(mu_max), float(q_mu), float(v_slip), float(lag)
+        self.commit_n = int(commit_n)
+        self.reset()
+
+    def reset(self):
+        """Per-stream bookkeeping (committed sides, the input's velocity): called at init."""
+        self._learn, self._fixed = self._learn0.copy(), self._fixed0.copy()
+        self._streak = np.zeros(self.dim)
         self._minres = np.zeros(self.dim)
+        self._u_last = None
+        self._v = np.zeros(self.dim)
+        self._fn = 0.0
+        self._fr = np.zeros(self.dim)
+        self._ueff = np.zeros(self.dim)
+
+    def committed_sides(self) -> list:
+        """Per axis: the committed/fixed side (-1, 0, +1), or NaN while still learning it."""
+        return [float("nan") if l else float(f) for l, f in zip(self._learn, self._fixed)]
+
+    # -- input features (deterministic, shared by all particles) -------------------------------
+    def _observe_input(self, u, dt):
+        u = np.asarray(self._u(u), dtype=float)
+        if self._u_last is not None and dt > 0:
+            a = min(1.0, dt / 0.01)                   # 10 ms EMA of the input's velocity
+            self._v = (1 - a) * self._v + a * (u - self._u_last) / dt
+        self._u_last = u.copy()
+        self._ueff = u - self.lag * self._v
+        self._fr = np.where(self._fric, self._fn * np.tanh(self._v / self.v_slip), 0.0)
+        return self._ueff
+
+    def _predict_input(self, u, tau):
+        """u_eff and the velocity at prediction time: the secant from the last sample blended with
+        the last velocity (T = 10 ms), so tau = 0 gives the observation-time value."""
+        u = np.asarray(self._u(u), dtype=float)
+        if self._u_last is None:
+            return u, np.zeros(self.dim)
+        T = 0.01
+        v = (u - self._u_last + self._v * T) / (tau + T)
+        return u - self.lag * v, v
 
     def init(self, rng, n, y, u=None):
-        u = self._u(u)
+        self.reset()
+        ue = self._observe_input(u, 0.0)
         X = np.empty((n, self.dim, 4))
         X[..., 0] = np.where(self._learn, rng.integers(-1, 2, (n, self.dim)), self._fixed)
-        X[..., 1] = u + rng.uniform(-self.c_range, self.c_range, (n, self.dim))
+        X[..., 1] = ue + rng.uniform(-self.c_range, self.c_range, (n, self.dim))
         X[..., 2] = rng.uniform(*self.logk_range, (n, self.dim))
         X[..., 3] = self.b0 * rng.standard_normal((n, self.dim))
+        X[:, self._fric, 2] = rng.uniform(0.0, self.mu_max, (n, int(self._fric.sum())))
         return X
 
     def _u(self, u):
@@ -387,11 +435,14 @@ class ContactModel(Model):
         return u
 
     def _walk(self, dt):
-        return np.sqrt(self.q * dt), np.where(self._learn, -math.expm1(-self.flip_rate * dt), 0.0)
+        sq = np.tile(np.sqrt(self.q * dt), (self.dim, 1))
+        sq[self._fric, 1] = math.sqrt(self.q_mu * dt)
+        return sq, np.where(self._learn, -math.expm1(-self.flip_rate * dt), 0.0)
 
     def sample(self, rng, X, dt, u=None):
         out = np.array(X, dtype=float, order="C")
         n = out.size // 4
+        self._observe_input(u, dt)
         K.contact_sample(out.reshape(-1, self.dim, 4), *self._walk(dt), rng.standard_normal(3 * n), rng.random(n))
         return out
 
@@ -402,46 +453,80 @@ class ContactModel(Model):
         X = np.ascontiguousarray(X, dtype=float)
         flat = X.reshape(-1, self.dim, 4)
         out = np.empty(flat.shape[:2])
-        K.contact_output(flat, np.asarray(self._u(u), dtype=float), self.eps, self.f_max, out)
+        K.contact_output(flat, np.asarray(self._u(u), dtype=float) - self.lag * self._v, self.eps, self.f_max,
+                         self._fr, out)
         return out.reshape(X.shape[:-1])
 
     def loglik(self, X, y, u=None):
         lw = np.zeros(X.shape[:2])
-        K.contact_loglik(np.ascontiguousarray(X), y, self._u(u), lw, self._obs, self.eps, self.f_max, self._minres)
+        K.contact_loglik(np.ascontiguousarray(X), y, self._ueff, lw, self._obs, self.eps, self.f_max, self._fr,
+                         self._minres)
         return lw
 
     def fused_step(self, rng, X, lw, w, ess, dt, y, u, thr, norm, buf, idx):
+        ue = self._observe_input(u, dt)
         sq, pflip = self._walk(dt)
-        return K.contact_pf_step(rng.state, X, lw, w, ess, y, self._u(u), sq, pflip, self._obs, self.eps, self.f_max, thr,
-                                 self._minres, norm, buf, idx)
+        return K.contact_pf_step(rng.state, X, lw, w, ess, y, ue, sq, pflip, self._obs, self.eps, self.f_max,
+                                 self._fr, thr, self._minres, norm, buf, idx)
+
+    def _commit(self, X, y):
+        """Commit a learned side after commit_n consecutive samples beyond 3 sd of one sign; from then on
+        the axis's side is fixed (all particles take it) and never flips."""
+        sd = math.sqrt(self.obs_var)
+        ya = y - self.obs_mean
+        for a in np.flatnonzero(self._learn):
+            s = 1.0 if ya[a] > 3 * sd else (-1.0 if ya[a] < -3 * sd else 0.0)
+            self._streak[a] = self._streak[a] + s if s != 0 and s * self._streak[a] >= 0 else s
+            if abs(self._streak[a]) >= self.commit_n:
+                side = -math.copysign(1.0, self._streak[a])      # force > 0: obstacle on the - side
+                self._learn[a], self._fixed[a] = False, side
+                wrong = X[:, a, 0] != side
+                X[wrong, a, 0] = side
+                X[wrong, a, 1] = self._ueff[a] - side * abs(ya[a]) / np.exp(X[wrong, a, 2])
+                X[:, a, 3] = 0.0
 
     def rescue(self, rng, X, y, u):
         """Sensor resetting: on axes where no particle explains y within 3 sd, replace a fraction
-        `inject` of the particles by hypotheses that fit (u, y) exactly: half a hinge (side from
-        the sign of y, k from its prior, c = u - side * |y| / k), half a level (side 0, b = y:
-        friction-like axes).  Returns the axes touched (a heuristic mixture
-        proposal that keeps the filter from locking onto 'no contact'; inject=0 turns it off)."""
+        `inject` of the particles by hypotheses that fit (u, y) exactly: on a learned axis half a hinge
+        (side from the sign of y, k from its prior, c = u - side * |y| / k) and half a level (side 0, b = y);
+        on a fixed hinge axis only hinges of its side, and only if y pushes the right way; on a level
+        axis a level.  Returns the axes touched (a heuristic mixture proposal; inject=0 turns it off)."""
+        self._fn = float(max(0.0, -self._fixed[self._normal] * (y[self._normal] - self.obs_mean))) \
+            if self._normal >= 0 and not self._learn[self._normal] else 0.0
+        self._commit(X, y)
         bad = np.flatnonzero(self._minres > 3.0 * math.sqrt(self.obs_var))
         m = int(math.ceil(self.inject * X.shape[0]))
         if not bad.size or m == 0:
             return bad[:0]
-        u = self._u(u)
+        touched = []
         for a in bad:
-            rows = rng.choice(X.shape[0], m, replace=False)
             ya = y[a] - self.obs_mean
-            side = -1.0 if ya > 0 else 1.0
+            if self._learn[a]:
+                side = np.where(np.arange(m) % 2 == 0, -1.0 if ya > 0 else 1.0, 0.0)
+            elif self._fixed[a] != 0:
+                if -self._fixed[a] * ya <= 0:          # a 'pull' on a wall axis is noise: nothing to fit
+                    continue
+                side = np.full(m, self._fixed[a])
+            else:
+                side = np.zeros(m)
+            rows = rng.choice(X.shape[0], m, replace=False)
             logk = rng.uniform(*self.logk_range, m)
-            side = np.where(np.arange(m) % 2 == 0, side, 0.0)      # half of them: 'no hinge, level b = y'
-            if not self._learn[a]:
-                side[:] = self._fixed[a]
             X[rows, a, 0] = side
-            X[rows, a, 1] = u[a] - side * abs(ya) / np.exp(logk)
-            X[rows, a, 2] = logk
-            X[rows, a, 3] = np.where(side == 0.0, ya, 0.0)
-        return bad
+            X[rows, a, 1] = self._ueff[a] - side * abs(ya) / np.exp(logk)
+            X[rows, a, 2] = np.where(side == 0.0, X[rows, a, 2] if self._fric[a] else logk, logk)
+            X[rows, a, 3] = np.where(side == 0.0, ya + (np.abs(X[rows, a, 2]) * self._fr[a] if self._fric[a] else 0.0), 0.0)
+            touched.append(a)
+        return np.asarray(touched, dtype=np.intp)
 
     def fused_predict(self, X, w, tau, u, out):
-        K.contact_predict(X, w, self._u(u), self.eps, self.f_max, out)
+        ue, v = self._predict_input(u, tau)
+        zero = np.zeros(self.dim)
+        K.contact_predict(X, w, ue, self.eps, self.f_max, zero, out)
+        if self._fric.any():
+            fn = max(0.0, -self._fixed[self._normal] * out[self._normal]) if not self._learn[self._normal] else 0.0
+            for a in np.flatnonzero(self._fric):
+                mu = float(np.dot(w[:, a], np.abs(X[:, a, 2])))
+                out[a] -= mu * fn * math.tanh(v[a] / self.v_slip)
 
 
 _EMPTY = np.empty(0)

@@ -200,4 +200,5 @@ class ParticleFilter(Predictor):
 
     def _diag(self):
         return {"n_particles": self.n, "ess": float(self.ess.min()), "ess_axes": self.ess.tolist(),
-                "resamples": self.resamples, "reinits": self.reinits, "rescues": self.rescues}
+                "resamples": self.resamples, "reinits": self.reinits, "rescues": self.rescues,
+                **({"sides": self.model.committed_sides()} if hasattr(self.model, "committed_sides") else {})}

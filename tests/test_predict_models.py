@@ -101,7 +101,7 @@ def test_contact_model_hinge_per_axis():
     X = np.array([[[1.0, 0.335, math.log(300.0), 0.1]], [[-1.0, 0.2, math.log(100.0), 0.0]],
                   [[0.0, 0.3, 0.0, 0.25]]])
     f = m.output(X, np.array([0.345]))[:, 0]
-    assert f == pytest.approx([0.1 - 300 * 0.01, 0.0, 0.25], abs=1e-6)
+    assert f == pytest.approx([-300 * 0.01, 0.0, 0.25], abs=1e-6)     # a hinge has no offset: it cannot pull
     with pytest.raises(ValueError, match="needs u"):
         m.output(X)
 

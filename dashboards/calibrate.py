@@ -1,0 +1,143 @@
+"""Calibrate the master's contact-PF parameters on seeds >= 100 (never the evaluation seeds 0-9).
+
+    python -m dashboards.calibrate [--seeds 100 101] [--jobs 2]
+
+1. One offline lee2010 run per calibration seed captures the master's delayed force stream
+   (sample time, arrival time, noisy value, true value, the master's own position u at sample
+   time, and u at every 1 kHz tick).  The force stream does not depend on the master's
+   predictors (the operator model takes no force feedback), so it is captured once.
+2. Every candidate of a small grid is replayed on the captured streams exactly as the
+   master core runs it (observe at arrival, predict at every tick with the current u),
+   scored like dashboards/evaluation.py (ticks interpolated at the truth's sample times,
+   3-D RMSE over the whole run), and the grid point with the lowest mean RMSE is printed.
+Bounded: 16 grid points x 2 seeds, ~2-3 min on 2 cores.  The chosen values are frozen by
+hand into master/core.py DEFAULT_MODEL_PARAMS (docs/calibration.md).
+"""
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+
+#: The fixed part (physics of the lee2010 task: a wall on x, friction/levels on y, z).
+BASE = {"side": (float("nan"), 0, 0), "f_max": 10.0, "k_min": 100.0}
+#: The search space.
+GRID = {"k_max": (600.0, 2000.0), "q_c": (1e-6, 1e-5), "q_b": (1.0, 10.0), "lag": (0.0, 0.02)}
+#: Signal-only force models (pf, ekf, kf on `force`): process-noise intensity q (N^2/s^3).
+FORCE_Q = (10.0, 100.0, 1e3, 1e4)
+#: Slave motion models (pf, kf on `motion`): white-acceleration intensity q (m^2/s^3), first seed only.
+MOTION_Q = (0.03, 0.1, 0.3, 1.0)
+
+
+def _force_job(args):
+    d, kind, q = args
+    return replay(d, kind, "force", {"side": (-1, 0, 0), "q": q})
+
+
+def _motion_job(args):
+    seed, q = args
+    from dashboards.offline import OfflineConfig, run
+    r = run(OfflineConfig(seed=seed, master_predictors=("hold",), master_predictor="hold",
+                          slave_predictors=("pf", "kf", "hold"), model_params={"motion": {"q": q}}))
+    return {k: v["full"]["rmse"] for k, v in r["slave"]["predictors"].items()}
+
+
+def capture(seed: int) -> dict:
+    import master.core as mc
+    from dashboards.offline import OfflineConfig, run
+    rec = {"obs": [], "tick": []}
+    of, ot = mc.MasterCore.on_force, mc.MasterCore.tick
+
+    def on_force(self, ts, arr, vals, truth=None):
+        rec["obs"].append((ts, arr, np.array(vals, dtype=float), np.array(truth, dtype=float), self.history.at(ts)))
+        return of(self, ts, arr, vals, truth)
+
+    def tick(self, now):
+        out = ot(self, now)
+        rec["tick"].append((now, self.pose[:3].copy()))
+        return out
+
+    mc.MasterCore.on_force, mc.MasterCore.tick = on_force, tick
+    try:
+        run(OfflineConfig(seed=seed, master_predictors=("hold",), master_predictor="hold"))
+    finally:
+        mc.MasterCore.on_force, mc.MasterCore.tick = of, ot
+    o = rec["obs"]
+    return {"ts": np.array([a[0] for a in o]), "arr": np.array([a[1] for a in o]),
+            "y": np.array([a[2] for a in o]), "truth": np.array([a[3] for a in o]),
+            "u": np.array([a[4] for a in o]), "tt": np.array([a[0] for a in rec["tick"]]),
+            "tu": np.array([a[1] for a in rec["tick"]])}
+
+
+def replay(d: dict, kind: str, model: str, params: dict, seed: int = 0, particles: int = 200) -> float:
+    """3-D full-delay RMSE of one predictor on a captured stream (as the master core runs it)."""
+    import predict
+    kw = {"particles": particles} if kind == "pf" else {}
+    p = predict.make(kind, model=model, dim=3, seed=seed, **kw, **params)
+    use_u = model == "contact"
+    order = np.argsort(d["arr"], kind="stable")
+    arr = d["arr"][order]
+    tt, tu = d["tt"], d["tu"]
+    P = np.full((len(tt), 3), np.nan)
+    j = 0
+    for i, now in enumerate(tt):
+        while j < len(arr) and arr[j] <= now:
+            k = order[j]
+            p.observe(d["ts"][k], d["y"][k], u=d["u"][k] if use_u else None)
+            j += 1
+        if p.last_sample_time is not None:
+            P[i] = p.predict(now, u=tu[i] if use_u else None)
+    ok = np.isfinite(P[:, 0])
+    Pi = np.column_stack([np.interp(d["ts"], tt[ok], P[ok, a]) for a in range(3)])
+    m = d["ts"] >= tt[ok][0]
+    return float(np.sqrt(np.mean(np.sum((Pi[m] - d["truth"][m]) ** 2, axis=1))))
+
+
+def _job(args):
+    d, params = args
+    return replay(d, "pf", "contact", params)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m dashboards.calibrate")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[100, 101])
+    ap.add_argument("--jobs", type=int, default=2)
+    a = ap.parse_args(argv)
+    if min(a.seeds) < 100:
+        ap.error("calibration seeds must be >= 100 (0-99 are for evaluation)")
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(a.jobs) as ex:
+        streams = list(ex.map(capture, a.seeds))
+        holds = [replay(d, "hold", "force", {}) for d in streams]
+        keys = list(GRID)
+        cands = [dict(BASE, **dict(zip(keys, v))) for v in itertools.product(*GRID.values())]
+        jobs = [(d, c) for c in cands for d in streams]
+        res = np.array(list(ex.map(_job, jobs))).reshape(len(cands), len(streams))
+        fj = [(d, k, q) for q in FORCE_Q for k in ("pf", "ekf", "kf") for d in streams]
+        fres = np.array(list(ex.map(_force_job, fj))).reshape(len(FORCE_Q), 3, len(streams)).mean(axis=2)
+        mres = list(ex.map(_motion_job, [(a.seeds[0], q) for q in MOTION_Q]))
+    print(f"seeds {a.seeds}; hold-last 3-D force RMSE {np.round(holds, 3).tolist()} N")
+    order = np.argsort(res.mean(axis=1))
+    for i in order:
+        c = {k: cands[i][k] for k in keys}
+        print(f"  {json.dumps(c)}  rmse {res[i].mean():.3f} N  ({res[i].mean() / np.mean(holds):.2f} x hold)")
+    best = {k: cands[order[0]][k] for k in keys}
+    print("chosen:", json.dumps(dict(BASE, **best)))
+    print("signal-only force models, 3-D RMSE (N), mean over seeds:")
+    for q, row in zip(FORCE_Q, fres):
+        print(f"  q={q:g}: pf {row[0]:.3f}  ekf {row[1]:.3f}  kf {row[2]:.3f}")
+    print("  chosen force q:", FORCE_Q[int(np.argmin(fres.mean(axis=1)))])
+    print(f"motion (seed {a.seeds[0]}), 3-D RMSE (mm):")
+    for q, m in zip(MOTION_Q, mres):
+        print(f"  q={q:g}: " + "  ".join(f"{k} {v * 1e3:.3f}" for k, v in m.items()))
+    print("  chosen motion q:", MOTION_Q[int(np.argmin([m["pf"] for m in mres]))])
+    print(f"wall {time.perf_counter() - t0:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

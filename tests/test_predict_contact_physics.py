@@ -1,0 +1,89 @@
+"""Physical constraints of the contact model, on generated data: a wall pushes, never pulls;
+a learned side commits once and never flips on release transients; bounded stiffness; friction."""
+import math
+
+import numpy as np
+
+import predict
+from predict.models import GammaNoise
+
+
+def _presses(seed=0, T=3.0, bounce=0.0):
+    """u goes in and out of a wall at 0.335 (300 N/m); on each release the sensor shows a
+    positive 'bounce' transient of `bounce` N for 30 ms (what a pulling hypothesis would fit)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(0, T, 1e-3)
+    u = 0.32 + 0.03 * np.sin(2 * np.pi * 0.7 * t)
+    f = -300 * np.maximum(u - 0.335, 0)
+    rel = np.flatnonzero((f[:-1] < 0) & (f[1:] == 0))
+    y = f + GammaNoise(2, 1 / 3).sample(rng, t.size)
+    for r in rel:
+        y[r:r + 30] += bounce
+    return t, u, f, y
+
+
+def _run(p, t, u, y, delay=60):
+    out = np.full(t.size, np.nan)
+    for i in range(t.size):
+        j = i - delay
+        if j >= 0:
+            p.observe(t[j], [y[j]], [u[j]])
+            out[i] = p.predict(t[i], [u[i]])[0]
+    return out
+
+
+def test_contact_never_pulls_after_commit_and_side_does_not_flip():
+    for seed in range(2):
+        t, u, f, y = _presses(seed, bounce=2.5)
+        p = predict.make("pf", model="contact", seed=seed, k_max=2000.0)
+        out = np.full(t.size, np.nan)
+        committed_at = None
+        for i in range(t.size):
+            j = i - 60
+            if j >= 0:
+                p.observe(t[j], [y[j]], [u[j]])
+                out[i] = p.predict(t[i], [u[i]])[0]
+                side = p.diagnostics()["sides"][0]
+                if committed_at is None and not math.isnan(side):
+                    committed_at, first = i, side
+                elif committed_at is not None:
+                    assert side == first          # no flip, ever (release bounces included)
+        assert committed_at is not None and first == 1.0
+        assert np.all(out[committed_at:] <= 1e-12), out[committed_at:].max()
+        assert np.all(p.X[:, 0, 0] == 1.0)
+
+
+def test_contact_onset_bounded_by_stiffness_prior():
+    """With k <= k_max and f <= f_max, the onset prediction cannot run away."""
+    t, u, f, y = _presses(3)
+    out = _run(predict.make("pf", model="contact", seed=1, k_max=600.0, f_max=10.0), t, u, y)
+    ok = np.isfinite(out)
+    assert out[ok].min() >= -10.0 - 1e-9
+    hold = _run(predict.make("hold"), t, u, y)
+    e = lambda a: math.sqrt(np.mean((a[ok][500:] - f[ok][500:]) ** 2))
+    assert e(out) < 0.5 * e(hold), (e(out), e(hold))
+
+
+def test_contact_friction_axis_follows_sliding_direction():
+    """2-D: wall on x (learned), friction -mu |f_x| tanh(v_y / v_slip) on y (mu = 0.3, learned)."""
+    rng = np.random.default_rng(5)
+    t = np.arange(0, 3, 1e-3)
+    ux = np.full(t.size, 0.345)                     # pressing: f_x = -3 N
+    uy = 0.02 * np.sin(2 * np.pi * 0.8 * t)
+    fx = -300 * (ux - 0.335)
+    vy = np.gradient(uy, t)
+    fy = -0.3 * np.abs(fx) * np.tanh(vy / 0.005)
+    noise = GammaNoise(2, 1 / 3)
+    Y = np.column_stack([fx, fy]) + noise.sample(rng, (t.size, 2))
+    U = np.column_stack([ux, uy])
+    p = predict.make("pf", model="contact", dim=2, side=(np.nan, 0), seed=0, k_max=600.0, q_b=0.01)
+    P = np.full((t.size, 2), np.nan)
+    for i in range(t.size):
+        if i >= 60:
+            p.observe(t[i - 60], Y[i - 60], U[i - 60])
+            P[i] = p.predict(t[i], U[i])
+    sl = slice(1500, None)
+    e_fr = math.sqrt(np.mean((P[sl, 1] - fy[sl]) ** 2))
+    e_hold = math.sqrt(np.mean((Y[np.arange(t.size)[sl] - 60, 1] - fy[sl]) ** 2))
+    assert e_fr < 0.7 * e_hold, (e_fr, e_hold)
+    assert np.corrcoef(P[sl, 1], fy[sl])[0, 1] > 0.7
