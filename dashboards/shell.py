@@ -11,7 +11,6 @@ import json
 import logging
 import os
 import signal
-import socket
 import sys
 import tempfile
 import time
@@ -24,21 +23,12 @@ class UsageError(Exception):
 
 
 def address(text: str) -> tuple[str, int]:
-    """argparse type for HOST:PORT."""
-    host, sep, port = text.rpartition(":")
-    if not sep or not host:
-        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
+    """argparse type for HOST:PORT (netem's parser: one syntax for every tool)."""
+    from netem.proxy import parse_addr
     try:
-        port_n = int(port)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"port must be an integer in {text!r}") from None
-    if not 0 <= port_n <= 65535:
-        raise argparse.ArgumentTypeError(f"port {port_n} out of range 0..65535")
-    try:
-        socket.getaddrinfo(host.strip("[]"), port_n, type=socket.SOCK_DGRAM)
-    except socket.gaierror as exc:
-        raise argparse.ArgumentTypeError(f"cannot resolve host {host!r}: {exc.strerror}") from None
-    return host.strip("[]"), port_n
+        return parse_addr(text, "HOST:PORT")
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def particles_arg(text: str):

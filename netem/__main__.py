@@ -83,7 +83,8 @@ def serve(args, on_datagram=None, on_exit=None) -> int:
     is called with the summary dict at exit.
     """
     from netem.impair import make_paths
-    from netem.proxy import Proxy, parse_addr, tighten_timer_slack
+    from netem.pacing import tighten_timer_slack
+    from netem.proxy import Proxy, parse_addr
     try:
         if args.stats_interval < 0 or (args.duration is not None and args.duration <= 0):
             raise ValueError("--stats-interval and --duration must be positive")

@@ -1,7 +1,7 @@
 """Precise loop pacing on the monotonic clock, and loop-timing statistics.
 
 DESIGN.md (measured here): ``time.sleep`` to a deadline is ~0.1 ms late at
-p50, selector/asyncio timeouts round up to whole milliseconds. So we sleep
+p50 (less with 1 ns timer slack, which the pacer asks for), selector/asyncio timeouts round up to whole milliseconds. So we sleep
 until ``spin`` before the deadline and busy-wait the rest (p50 ~10 µs). The
 deadlines are fixed multiples of the period from the start, so sample times
 stay on a regular grid; a tick that starts more than a period late is an
@@ -9,13 +9,22 @@ overrun and the missed deadlines are skipped, not replayed in a burst.
 """
 from __future__ import annotations
 
+import ctypes
 import os
 import time
 
 import numpy as np
 
 
-def sleep_until(deadline_ns: int, spin_ns: int = 300_000, clock=time.monotonic_ns) -> int:
+def tighten_timer_slack() -> bool:
+    """Ask the kernel for 1 ns timer slack (default 50 µs) so sleeps and select() wake on time."""
+    try:
+        return ctypes.CDLL(None, use_errno=True).prctl(29, 1, 0, 0, 0) == 0   # PR_SET_TIMERSLACK
+    except (OSError, AttributeError):
+        return False
+
+
+def sleep_until(deadline_ns: int, spin_ns: int = 200_000, clock=time.monotonic_ns) -> int:
     """Return at ``deadline_ns`` (monotonic) as precisely as a Python thread can; returns now."""
     remaining = deadline_ns - clock()
     if remaining > spin_ns:
@@ -55,7 +64,8 @@ class LoopStats:
 class Pacer:
     """Yields tick deadlines at ``rate_hz``; ``wait()`` sleeps then spins to the next one."""
 
-    def __init__(self, rate_hz: float, clock=time.monotonic_ns, spin_ns: int = 300_000):
+    def __init__(self, rate_hz: float, clock=time.monotonic_ns, spin_ns: int = 200_000):
+        tighten_timer_slack()
         self.period_ns = int(round(1e9 / rate_hz))
         self.clock = clock
         self.spin_ns = spin_ns

@@ -9,7 +9,6 @@ stats lines) runs only when the next departure is far enough away.
 """
 from __future__ import annotations
 
-import ctypes
 import errno
 import heapq
 import math
@@ -22,6 +21,7 @@ from typing import Callable
 
 import numpy as np
 
+
 from netem.impair import FATE_CODE, Path
 
 MARGIN = 100e-6        # stop blocking this long before a departure, then spin
@@ -32,14 +32,6 @@ UP, DOWN = 0, 1
 DIR_NAME = ("up", "down")
 
 OnDatagram = Callable[[str, float, "float | None", str, int], None]
-
-
-def tighten_timer_slack() -> bool:
-    """Ask the kernel for 1 ns timer slack (default 50 µs) so select() wakes on time."""
-    try:
-        return ctypes.CDLL(None, use_errno=True).prctl(29, 1, 0, 0, 0) == 0   # PR_SET_TIMERSLACK
-    except (OSError, AttributeError):
-        return False
 
 
 def parse_addr(text: str, what: str, allow_zero: bool = False) -> tuple[str, int]:
