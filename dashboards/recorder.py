@@ -8,8 +8,10 @@
   ``write_period`` (0.2 s), groups rows per stream and writes one
   ``send_columns`` per stream per cycle (a send_columns call costs ~250 µs
   whatever its size here, so batching across flushes is what keeps up).
-* Timeline ``time`` (a *duration*): ``t - t0`` where ``t0`` is the first
-  sample's (or event's) ``t`` seen, unless ``t0`` is given.  Rows older than
+* Timeline ``time`` (a *duration*): ``t - t0`` where ``t0`` is given, or
+  declared by an event carrying ``data.t0`` (the master's ``config`` event:
+  its operator's time zero), or else the first sample's ``t`` seen. Events
+  before t0 is known are logged without a time.  Rows older than
   ``t0`` get negative times.  ``t`` is the publisher's ``time.monotonic()``,
   shared by all processes on one host.
 * Entities ``/<process>/<stream>``; ``slave/arm/points`` becomes a
@@ -213,6 +215,8 @@ class Recorder:
                 continue
             if stream.startswith("events/"):
                 events.append((process, stream[len("events/"):], payload))
+                if self.t0 is None:
+                    self.t0 = _declared_t0(payload)
                 continue
             try:
                 b = T.decode_batch(payload)
@@ -230,8 +234,8 @@ class Recorder:
                 c.source_dropped = max(c.source_dropped, b.dropped)
             if b.n:
                 groups[(process, stream)].append(b)
-            if self.t0 is None and b.n:
-                self.t0 = float(b.t[0])
+        if self.t0 is None and groups:           # no declared t0 (yet): the earliest sample
+            self.t0 = min(float(bs[0].t[0]) for bs in groups.values())
         for (process, stream), batches in groups.items():
             t = np.concatenate([b.t for b in batches])
             v = np.concatenate([b.values for b in batches])
@@ -278,6 +282,7 @@ class Recorder:
         rec.send_columns(path, indexes=[times], columns=rr.Scalars.columns(scalars=v))
 
     def _log_event(self, process: str, name: str, payload: bytes) -> None:
+        """One JSON event as a text log at its time (no time before t0 is known)."""
         import rerun as rr
         rec = self._rec
         text = payload.decode("utf-8", "replace")
@@ -287,9 +292,7 @@ class Recorder:
             msg = {"data": text}
         t = msg.get("t") if isinstance(msg, dict) else None
         data = msg.get("data", msg) if isinstance(msg, dict) else msg
-        if isinstance(t, (int, float)) and math.isfinite(t):
-            if self.t0 is None:
-                self.t0 = float(t)
+        if isinstance(t, (int, float)) and math.isfinite(t) and self.t0 is not None:
             rec.set_time(TIMELINE, duration=_ns(np.array([float(t) - self.t0]))[0])
         rec.log(f"/{process}/events/{name}",
                 rr.TextLog(f"{name}: {json.dumps(data, sort_keys=True)[:4000]}", level="INFO"))
@@ -344,6 +347,16 @@ def _log_scene(rec, scene: dict) -> None:
             rec.log(f"/world/scene/{name}", rr.LineStrips3D([pts], labels=[name]), static=True)
         except (KeyError, TypeError, ValueError) as e:
             log.warning("scene: bad line %r: %s", ln, e)
+
+
+def _declared_t0(payload: bytes) -> float | None:
+    """``data.t0`` of an event (the master's ``config`` declares the run's time zero), else None."""
+    try:
+        data = json.loads(payload.decode("utf-8", "replace")).get("data", {})
+        t0 = data.get("t0") if isinstance(data, dict) else None
+    except (ValueError, AttributeError):
+        return None
+    return float(t0) if isinstance(t0, (int, float)) and math.isfinite(t0) else None
 
 
 # ------------------------------------------------------------------ CLI ----

@@ -32,10 +32,10 @@ def parse_args(argv):
 def run(argv=None) -> int:
     args = parse_args(argv)
     shell.setup_logging(args.log_level, "master")
-    from dashboards.live import SampleClock, delay_tracker, link_summary, run_loop_summary
+    from dashboards.live import Resync, SampleClock, delay_tracker, link_summary, run_loop_summary
     from master.core import MasterConfig, MasterCore
     from master.scenario import load_scenario
-    from netem.link import Kind, Link
+    from netem.link import Kind, Link, enlarge_rcvbuf
 
     try:
         sc = load_scenario(args.scenario)
@@ -49,6 +49,7 @@ def run(argv=None) -> int:
     sock.bind(("::1" if family == socket.AF_INET6 else "127.0.0.1", 0) if host in ("127.0.0.1", "::1", "localhost")
               else ("", 0))
     sock.setblocking(False)
+    rcvbuf = enlarge_rcvbuf(sock)         # a burst is counted by the link, not dropped by the kernel
     link = Link(sock, peer=(host, port), key=key, clock_ns=clock)
     duration = args.duration if args.duration is not None else float(sc.duration)
     if duration > sc.duration:                       # the operator's path is unrolled to sc.duration
@@ -61,20 +62,22 @@ def run(argv=None) -> int:
     core.bank.warm_up()
     t0 = clock() / 1e9
     core.start(t0)
-    log.info("sending to %s:%d (%s); scenario %s for %.1f s, predictor %s, seed %d",
-             host, port, "authenticated" if key else "no key", sc.name, duration, args.predictor, args.seed)
+    log.info("sending to %s:%d from %s:%d (%s); scenario %s for %.1f s, predictor %s, seed %d",
+             host, port, *sock.getsockname()[:2], "authenticated" if key else "no key: replies from other addresses are rejected",
+             sc.name, duration, args.predictor, args.seed)
     if args.realtime:
         log.info(try_realtime())
     tel = shell.make_telemetry(args, "master")
     tel.event("config", {"process": "master", "scenario": sc.name, "seed": args.seed,
-                         "predictor": args.predictor, "particles": args.particles, "duration": duration})
+                         "predictor": args.predictor, "particles": args.particles, "duration": duration,
+                         "t0": core.t0})
     stop = shell.StopFlag()
     pacer = Pacer(1.0 / core.cfg.dt, clock=clock)
     delays = delay_tracker()
     sample_clock = SampleClock()
     received = 0
     sent = 0
-    session = None
+    resync = Resync()
     end_ns = int((t0 + duration) * 1e9)
     for _ in range(3):          # announce the session (the slave accepts a restarted master at once)
         link.hello()
@@ -87,10 +90,11 @@ def run(argv=None) -> int:
                 if msg.kind != Kind.FORCE:
                     continue
                 received += 1
-                if session is not None and msg.session != session:
-                    log.info("slave session changed (%x -> %x): predictors reset", session, msg.session)
+                old = resync.session
+                if resync.sample(link, msg, now):
+                    log.info("slave session changed (%x -> %x): predictors reset; resync %.1f ms",
+                             old, msg.session, resync.events[-1]["resync_s"] * 1e3)
                     core.reset_session()
-                session = msg.session
                 t_s = sample_clock.local(link, msg)
                 delays.add(now - t_s)
                 core.on_force(t_s, now, msg.values, msg.truth)
@@ -124,7 +128,11 @@ def run(argv=None) -> int:
         summary["samples"] = {"sent": sent, **link_summary(link, core.bank, received)}
         summary["link"] = {"rejected": dict(link.rejected), **link.stats()}
         summary["delay_ms"] = delays.summary()
-        summary["device"] = core.device.stats() if hasattr(core.device, "stats") else {}
+        summary["resync"] = resync.summary()
+        summary["socket"] = {"rcvbuf": rcvbuf, "local": list(sock.getsockname()[:2])}
+        summary["device"] = {**core.device.counters, "peak_force_n": core.device.peak_force,
+                             "continuous_force_n": core.device.continuous_force,
+                             "max_rendered_n": core.max_rendered}
         summary["seed"] = args.seed
         summary["duration_s"] = duration
         summary["scenario"] = sc.name
