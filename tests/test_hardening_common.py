@@ -1,0 +1,204 @@
+"""Shared helpers of the hardening tests (tests/test_hardening_*.py): start the real
+processes on free ports of 127.0.0.1, wait for their log lines, stop them by signal
+and read their summaries; build fuzzed and hand-made datagrams. No tests here."""
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal as _signal
+import socket
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from netem.codec import HEADER, Decoder, DecodeError, Kind, Message, encode
+
+ENV = {k: v for k, v in os.environ.items() if not k.startswith("TELEPREDICT_")}
+ENV.update(CI="1", RUST_LOG="error", PYTHONUNBUFFERED="1")
+PY = sys.executable
+
+
+def free_port(kind=socket.SOCK_DGRAM) -> int:
+    s = socket.socket(socket.AF_INET, kind)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+class Proc:
+    """One process of the system, its stderr+stdout in a log file."""
+
+    def __init__(self, name: str, argv: list[str], tmp: Path, summary: bool = True, env=None, prefix=()):
+        self.name = name
+        self.tmp = Path(tmp)
+        self.summary_path = self.tmp / f"{name}.json" if summary else None
+        self.log_path = self.tmp / f"{name}.log"
+        full = [*prefix, PY, "-m", *argv] + (["--summary-json", str(self.summary_path)] if summary else [])
+        self.log = open(self.log_path, "w")
+        self.p = subprocess.Popen(full, stdout=self.log, stderr=subprocess.STDOUT, env=env or ENV)
+
+    def text(self) -> str:
+        return self.log_path.read_text()
+
+    def wait_for(self, pattern: str, timeout: float = 30.0) -> re.Match:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            m = re.search(pattern, self.text())
+            if m:
+                return m
+            if self.p.poll() is not None:
+                raise AssertionError(f"{self.name} exited ({self.p.returncode}) before {pattern!r}:\n{self.text()[-3000:]}")
+            time.sleep(0.02)
+        raise AssertionError(f"{self.name}: no {pattern!r} within {timeout} s:\n{self.text()[-3000:]}")
+
+    def signal(self, sig) -> None:
+        if self.p.poll() is None:
+            self.p.send_signal(sig)
+
+    def wait(self, timeout: float = 30.0) -> int:
+        try:
+            return self.p.wait(timeout)
+        finally:
+            self.log.flush()
+
+    def stop(self, sig=_signal.SIGINT, timeout: float = 20.0) -> int:
+        self.signal(sig)
+        try:
+            return self.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.p.kill()
+            self.p.wait(5)
+            raise AssertionError(f"{self.name} did not exit within {timeout} s of {sig!r}:\n{self.text()[-3000:]}")
+
+    def kill(self) -> None:
+        if self.p.poll() is None:
+            self.p.kill()
+            self.p.wait(10)
+
+    def summary(self) -> dict:
+        assert self.summary_path is not None and self.summary_path.exists(), \
+            f"{self.name} wrote no summary:\n{self.text()[-3000:]}"
+        return json.loads(self.summary_path.read_text())
+
+
+def slave(tmp, port: int, *extra, name="slave", **kw) -> Proc:
+    return Proc(name, ["slave", "--listen", f"127.0.0.1:{port}", "--no-telemetry", *extra], tmp, **kw)
+
+
+def master(tmp, port: int, *extra, name="master", **kw) -> Proc:
+    return Proc(name, ["master", "--connect", f"127.0.0.1:{port}", "--no-telemetry", *extra], tmp, **kw)
+
+
+def proxy(tmp, listen: int, upstream: int, *extra, name="netem", **kw) -> Proc:
+    return Proc(name, ["netem", "--listen", f"127.0.0.1:{listen}", "--upstream", f"127.0.0.1:{upstream}",
+                       "--preset", "lee2010", *extra], tmp, **kw)
+
+
+def system(tmp, *, slave_args=(), master_args=(), proxy_args=(), master_duration=6.0):
+    """Proxy + slave + master on free ports; returns (proxy, slave, master, ports) once the master runs."""
+    sp, pp = free_port(), free_port()
+    s = slave(tmp, sp, *slave_args)
+    n = proxy(tmp, pp, sp, *proxy_args)
+    s.wait_for("listening on")
+    m = master(tmp, pp, "--duration", str(master_duration), *master_args)
+    m.wait_for("sending to")
+    return n, s, m, {"slave": sp, "proxy": pp, "master": master_port(m)}
+
+
+def master_port(m: Proc) -> int:
+    return int(m.wait_for(r"sending to \S+ from [\d.]+:(\d+)").group(1))
+
+
+def total(d: dict) -> int:
+    return sum(d.values())
+
+
+# ---------------------------------------------------------------- datagrams
+def valid(kind=Kind.MOTION, n=4, session=None, seq=1, key=None, rng=None, truth=True, values=None) -> bytes:
+    rng = rng or np.random.default_rng(0)
+    v = rng.normal(0, 0.01, n) + (0.3 if kind == Kind.MOTION else 0) if values is None else np.asarray(values, float)
+    return encode(Message(kind, session or int(rng.integers(1, 1 << 62)), seq, time.monotonic_ns(),
+                          time.monotonic_ns(), v, v.copy() if truth else None, None, 0), key)
+
+
+def hand_built(values, kind=Kind.MOTION, session=12345, seq=1, t_ns=None) -> bytes:
+    """A datagram built byte by byte (the codec's encode refuses NaN/inf)."""
+    t_ns = time.monotonic_ns() if t_ns is None else t_ns
+    v = np.asarray(values, dtype="<f8")
+    return HEADER.pack(b"TPLK", 1, int(kind), 0, len(v), session, seq, t_ns, t_ns, 0, 0) + v.tobytes()
+
+
+def fuzz(n: int, seed: int = 0, key=None) -> list[bytes]:
+    """Random bytes, truncated, oversized, bit-flipped valid ones, wrong version/magic/kind/flags,
+    length mismatch, NaN/inf values: a mix of every way a datagram can be bad."""
+    rng = np.random.default_rng(seed)
+    base = [valid(Kind.MOTION, 4, rng=rng, key=key), valid(Kind.FORCE, 3, rng=rng, key=key),
+            valid(Kind.HEARTBEAT, 0, rng=rng, truth=False, key=key)]
+    out = []
+    for i in range(n):
+        b = bytearray(base[i % 3])
+        c = i % 10
+        if c == 0:
+            b = bytearray(rng.bytes(int(rng.integers(0, 1400))))
+        elif c == 1:
+            b = b[: int(rng.integers(0, len(b)))]
+        elif c == 2:
+            b = b + rng.bytes(int(rng.integers(1100, 1500)))
+        elif c == 3:
+            for _ in range(int(rng.integers(1, 4))):
+                j = int(rng.integers(0, len(b)))
+                b[j] ^= 1 << int(rng.integers(0, 8))
+        elif c == 4:
+            b[4] = int(rng.integers(2, 256))
+        elif c == 5:
+            b = b + rng.bytes(int(rng.integers(1, 16))) if rng.random() < 0.5 else b[:-8]
+        elif c == 6:
+            b[0:4] = rng.bytes(4)
+        elif c == 7:
+            b[5] = int(rng.integers(6, 256))
+        elif c == 8:
+            b[6] |= 0x08 << int(rng.integers(0, 5))
+        else:
+            b = bytearray(hand_built([np.nan, np.inf, -np.inf, 0.3][: 1 + i % 4] + [0.0] * (3 - i % 4)))
+        out.append(bytes(b))
+    return out
+
+
+def expected_causes(datagrams, key=None) -> dict:
+    """What the receiver's codec must say about each datagram ('ok' = decodes; the link then judges)."""
+    dec = Decoder(key)
+    counts: dict[str, int] = {}
+    for d in datagrams:
+        try:
+            dec.decode(d)
+            c = "ok"
+        except DecodeError as e:
+            c = e.cause
+        counts[c] = counts.get(c, 0) + 1
+    return counts
+
+
+def blast(sock: socket.socket, addr, datagrams, per_ms: int = 40) -> float:
+    """Send paced (``per_ms`` datagrams per millisecond at most) so the receiver's buffer never
+    overflows and every datagram is read and counted. Returns the seconds it took."""
+    t0 = time.monotonic()
+    burst = 10 * per_ms
+    for i in range(0, len(datagrams), burst):
+        for d in datagrams[i:i + burst]:
+            sock.sendto(d, addr)
+        delay = t0 + (i + burst) / per_ms * 1e-3 - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+    return time.monotonic() - t0
+
+
+def udp() -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    return s
