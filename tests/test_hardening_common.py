@@ -87,12 +87,17 @@ class Proc:
         return json.loads(self.summary_path.read_text())
 
 
+def _tel(extra) -> list:
+    """--no-telemetry unless the caller gives Zenoh endpoints."""
+    return [] if any(str(a).startswith("--zenoh") for a in extra) else ["--no-telemetry"]
+
+
 def slave(tmp, port: int, *extra, name="slave", **kw) -> Proc:
-    return Proc(name, ["slave", "--listen", f"127.0.0.1:{port}", "--no-telemetry", *extra], tmp, **kw)
+    return Proc(name, ["slave", "--listen", f"127.0.0.1:{port}", *_tel(extra), *extra], tmp, **kw)
 
 
 def master(tmp, port: int, *extra, name="master", **kw) -> Proc:
-    return Proc(name, ["master", "--connect", f"127.0.0.1:{port}", "--no-telemetry", *extra], tmp, **kw)
+    return Proc(name, ["master", "--connect", f"127.0.0.1:{port}", *_tel(extra), *extra], tmp, **kw)
 
 
 def proxy(tmp, listen: int, upstream: int, *extra, name="netem", **kw) -> Proc:
