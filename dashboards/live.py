@@ -28,6 +28,43 @@ class DelayTracker:
         return delay_stats(self.d[: min(self.n, len(self.d))])
 
 
+def duration_stats(xs) -> dict:
+    """n, max, mean and the first 20 values of a few measured durations (s)."""
+    if not xs:
+        return {"n": 0, "max": None, "mean": None, "values": []}
+    return {"n": len(xs), "max": float(max(xs)), "mean": float(sum(xs) / len(xs)),
+            "values": [float(x) for x in list(xs)[:20]]}
+
+
+class Resync:
+    """Peer restarts seen by one side: for each new peer session, the time from its first
+    datagram reaching the link to its first stream sample fed to the predictors
+    (``resync_s``), and the outage from the old session's last sample (``gap_s``,
+    which includes the peer's own start-up time)."""
+
+    def __init__(self):
+        self.session = None
+        self.last_arrival = None
+        self.events: list[dict] = []
+
+    def sample(self, link, msg, now: float) -> bool:
+        """Call for each accepted stream sample; True when it starts a new peer session."""
+        new = self.session is not None and msg.session != self.session
+        if new:
+            first = link.pair_first_seen_ns if link.pair_first_seen_ns is not None else msg.recv_time_ns
+            self.events.append({"from": f"{self.session:016x}", "to": f"{msg.session:016x}",
+                                "resync_s": now - first / 1e9,
+                                "pair_wait_s": (link.paired_at_ns - first) / 1e9 if link.paired_at_ns else None,
+                                "gap_s": None if self.last_arrival is None else now - self.last_arrival})
+        self.session = msg.session
+        self.last_arrival = now
+        return new
+
+    def summary(self) -> dict:
+        return {"restarts": len(self.events), "resync_s": duration_stats([e["resync_s"] for e in self.events]),
+                "events": self.events[:20]}
+
+
 def delay_tracker() -> DelayTracker:
     return DelayTracker()
 

@@ -12,6 +12,14 @@ rendered to the hand within the device's limits.
 Safety: when force samples stop arriving, the rendered force fades linearly to
 zero (after ``stale_after``, over ``fade_time``: within 100 ms by default), so
 a stale force is never rendered; it comes back as soon as samples do.
+Measured for docs/safety.md: ``fade_latency_s`` (last force arrival -> rendered
+force exactly zero), ``stale_rendered_max_n`` (largest force rendered later than
+``stale_after + fade_time`` after the last arrival: must be 0), recoveries.
+
+Bad values: non-finite or wrongly shaped samples are rejected (``rejected_values``),
+forces above ``plausible_force`` (1 kN) as ``rejected_out_of_range``; the device
+clamps the rest to its limits (7.9 N peak, 1.75 N continuous) and counts it
+(``device`` counters in the summary).
 """
 from __future__ import annotations
 
@@ -20,6 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dashboards.evaluation import StreamEvaluator
+from dashboards.live import duration_stats as _stats
 from master.device import DeviceMap, HapticDevice
 from master.operator import Operator
 from predict.bank import PredictorBank, component_seed, standard_specs, with_predictor as _with
@@ -74,6 +83,7 @@ class MasterConfig:
     force_period: float = 1e-3        # the slave's sample period (paper one-step horizon)
     stale_after: float = 0.05         # s without force -> start fading
     fade_time: float = 0.05           # s to fade to zero
+    plausible_force: float = 1000.0   # N: beyond this a sample is garbage, not a force
     motion_noise: object | None = None
     model_params: dict = field(default_factory=lambda: dict(DEFAULT_MODEL_PARAMS))
     predictors: tuple[str, ...] | None = None   # subset of pf_contact, pf, kf, ekf, hold (default all)
@@ -101,6 +111,12 @@ class MasterCore:
         self.last_arrival: float | None = None
         self.rejected_values = 0
         self.fades = 0
+        self.rejected_out_of_range = 0
+        self.fade_latency: list[float] = []      # s from the last arrival to a zero rendered force
+        self.fade_recoveries = 0
+        self._faded_out = False
+        self.stale_rendered_max = 0.0
+        self.max_rendered = 0.0
         self._fading = False
         self.device_pos = np.zeros(4)
         self.pose = np.zeros(4)
@@ -123,6 +139,9 @@ class MasterCore:
         values = np.array(values, dtype=float)    # writable copy: datagram views are read-only (and numba would compile anew)
         if values.shape != (3,) or not np.all(np.isfinite(values)):
             self.rejected_values += 1
+            return False
+        if float(np.abs(values).max()) > self.cfg.plausible_force:
+            self.rejected_out_of_range += 1
             return False
         if truth is not None:
             self.evaluator.add_truth(sample_time, truth)
@@ -168,17 +187,28 @@ class MasterCore:
             force = preds[self.cfg.predictor] * self._fade(now)
         device_force = self.map.to_device_force(force)
         self.rendered = np.asarray(self.device.render(device_force, self.cfg.dt), dtype=float)
+        mag = float(np.linalg.norm(self.rendered))
+        self.max_rendered = max(self.max_rendered, mag)
+        if self.last_arrival is not None and now - self.last_arrival > self.cfg.stale_after + self.cfg.fade_time:
+            self.stale_rendered_max = max(self.stale_rendered_max, mag)
         return motion, self.rendered
 
     def _fade(self, now: float) -> float:
         stale = now - self.last_arrival - self.cfg.stale_after
         if stale <= 0:
+            if self._fading:
+                self.fade_recoveries += 1
             self._fading = False
+            self._faded_out = False
             return 1.0
         if not self._fading:
             self._fading = True
             self.fades += 1
-        return max(0.0, 1.0 - stale / self.cfg.fade_time)
+        w = max(0.0, 1.0 - stale / self.cfg.fade_time)
+        if w == 0.0 and not self._faded_out:
+            self._faded_out = True
+            self.fade_latency.append(now - self.last_arrival)
+        return w
 
     # -- results ------------------------------------------------------------
     def summary(self) -> dict:
@@ -186,6 +216,11 @@ class MasterCore:
         return {
             "stream": "force",
             "predictors": self.evaluator.scores(self.t0),
-            "safety": {"force_fades": self.fades, "rejected_values": self.rejected_values},
+            "safety": {"force_fades": self.fades, "rejected_values": self.rejected_values,
+                       "rejected_out_of_range": self.rejected_out_of_range,
+                       "stale_after_s": self.cfg.stale_after, "fade_time_s": self.cfg.fade_time,
+                       "fade_latency_s": _stats(self.fade_latency), "fade_recoveries": self.fade_recoveries,
+                       "stale_rendered_max_n": self.stale_rendered_max,
+                       "max_rendered_n": self.max_rendered},
             "pf": pf,
         }

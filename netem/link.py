@@ -21,7 +21,7 @@ from .codec import (CAUSES, MAX_DATAGRAM, DecodeError, Decoder, Kind, Message, T
                     encode, decode)
 
 __all__ = ["Link", "Message", "Kind", "encode", "decode", "Decoder", "DecodeError", "LINK_CAUSES",
-           "new_session_id"]
+           "new_session_id", "enlarge_rcvbuf"]
 
 log = logging.getLogger(__name__)
 
@@ -37,6 +37,29 @@ def new_session_id() -> int:
         s = secrets.randbits(64)
         if s:
             return s
+
+
+def _rcvbuf(sock) -> int | None:
+    try:
+        return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+    except OSError:
+        return None
+
+
+def enlarge_rcvbuf(sock: socket.socket, size: int = 4 << 20) -> int:
+    """Ask for a receive buffer of ``size`` bytes so a burst (a flood, a paused loop) is
+    counted by the link instead of dropped silently by the kernel. SO_RCVBUFFORCE (root,
+    CAP_NET_ADMIN) passes net.core.rmem_max; otherwise SO_RCVBUF is capped by it.
+    Returns the size the kernel reports (it doubles the request for bookkeeping)."""
+    for opt in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
+        if opt is None:
+            continue
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, opt, size)
+            break
+        except OSError:
+            continue
+    return _rcvbuf(sock) or 0
 
 
 def _resolve(sock: socket.socket, peer) -> tuple:
@@ -118,6 +141,11 @@ class Link:
         self._retired: collections.deque = collections.deque(maxlen=64)
         self._strangers_logged: set = set()
         self._lost_closed = 0
+        # when each not-yet-paired session was first seen (bounded): a restart's resync time is
+        # measured from the new session's first datagram, even if it had to wait for the silence
+        self._first_seen: collections.OrderedDict = collections.OrderedDict()
+        self.paired_at_ns: int | None = None          # when the current peer session was paired
+        self.pair_first_seen_ns: int | None = None    # when its first datagram reached us
         self._reset_session_state()
 
     # ------------------------------------------------------------------ state
@@ -173,7 +201,7 @@ class Link:
                 "out_of_order": self.out_of_order, "socket_errors": self.socket_errors,
                 "peer_restarts": self.peer_restarts, "resyncs": self.resyncs, "rejected": dict(self.rejected),
                 "offset_ns": self.offset_ns, "applied_offset_ns": self.applied_offset_ns, "rtt_ns": self.rtt_ns, "sync_samples": self.sync_samples,
-                "keyed": self.keyed}
+                "keyed": self.keyed, "rcvbuf": _rcvbuf(self.sock)}
 
     # ------------------------------------------------------------------ send
     def send(self, kind: Kind, values=_EMPTY, sample_time_ns: int | None = None, truth=None) -> bool:
@@ -274,6 +302,7 @@ class Link:
             silent = self.last_receive_ns is None or now - self.last_receive_ns > self._repair_after_ns
             hello = msg.kind == Kind.HELLO and (keyed or same_addr)
             if not (silent or self._peer_bye or hello):
+                self._seen(msg.session, now)
                 return "session" if (keyed or same_addr) else self._stranger(addr, msg)
             self._pair(msg, addr, now, restart=True)
         elif not keyed and addr != self.peer_addr:
@@ -350,6 +379,15 @@ class Link:
         self.peer_session = msg.session
         self.peer_addr = addr
         self._peer_bye = False
+        self.paired_at_ns = now
+        self.pair_first_seen_ns = self._first_seen.pop(msg.session, now)
+
+    def _seen(self, session: int, now: int) -> None:
+        fs = self._first_seen
+        if session not in fs:
+            fs[session] = now
+            if len(fs) > 64:
+                fs.popitem(last=False)
 
     def _sync_sample(self, t1: int, hold: int, t3: int, t4: int):
         """NTP on-wire estimate from one echo: t1 our send, t2 = t3 - hold their receive,

@@ -49,9 +49,9 @@ def parse_args(argv):
 def run(argv=None) -> int:
     args = parse_args(argv)
     shell.setup_logging(args.log_level, "slave")
-    from dashboards.live import SampleClock, delay_tracker, link_summary, run_loop_summary
+    from dashboards.live import Resync, SampleClock, delay_tracker, link_summary, run_loop_summary
     from master.scenario import load_scenario
-    from netem.link import Kind, Link
+    from netem.link import Kind, Link, enlarge_rcvbuf
     from slave.core import SlaveConfig, SlaveCore
 
     try:
@@ -71,6 +71,7 @@ def run(argv=None) -> int:
     except OSError as exc:
         raise shell.UsageError(f"cannot bind --listen {args.listen[0]}:{args.listen[1]}: {exc.strerror}") from None
     sock.setblocking(False)
+    rcvbuf = enlarge_rcvbuf(sock)         # a burst is counted by the link, not dropped by the kernel
     link = Link(sock, peer=None, key=key, clock_ns=clock)
     log.info("listening on %s:%d (%s); scene %s, predictor %s, seed %d",
              *sock.getsockname()[:2], "authenticated" if key else "NO KEY: accepting the first peer only",
@@ -87,7 +88,7 @@ def run(argv=None) -> int:
     sample_clock = SampleClock()
     received = 0
     sent = 0
-    session = None
+    resync = Resync()
     end_ns = None if args.duration is None else pacer.start_ns + int(args.duration * 1e9)
     try:
         while not stop.stop and (end_ns is None or clock() < end_ns):
@@ -98,10 +99,16 @@ def run(argv=None) -> int:
                 if msg.kind != Kind.MOTION:
                     continue
                 received += 1
-                if session is not None and msg.session != session:
-                    log.info("master session changed (%x -> %x): predictors reset", session, msg.session)
+                old = resync.session
+                if resync.sample(link, msg, now):
+                    log.info("master session changed (%x -> %x): predictors reset; resync %.1f ms",
+                             old, msg.session, resync.events[-1]["resync_s"] * 1e3)
                     core.reset_session()
-                session = msg.session
+                    for _ in range(3):       # the master accepts the new session at once
+                        link.hello()
+                elif old is None:
+                    for _ in range(3):
+                        link.hello()
                 t_s = sample_clock.local(link, msg)
                 delays.add(now - t_s)
                 if now - t_s > 1.0 and delays.n < 50:
@@ -141,6 +148,8 @@ def run(argv=None) -> int:
         summary["samples"] = {"sent": sent, **link_summary(link, core.bank, received)}
         summary["link"] = {"rejected": dict(link.rejected), **link.stats()}
         summary["delay_ms"] = delays.summary()
+        summary["resync"] = resync.summary()
+        summary["socket"] = {"rcvbuf": rcvbuf, "local": list(sock.getsockname()[:2])}
         summary["seed"] = args.seed
         summary["scenario"] = sc.name
         tel.event("summary", summary)

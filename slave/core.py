@@ -11,6 +11,14 @@ the paper). Safety: predictions are not extrapolated more than
 ``max_horizon`` past the newest sample (hold instead), and when no motion has
 arrived for ``hold_timeout`` the arm safe-stops: its target freezes at the
 tip's present pose, so it stops and does not push.
+
+Bad values: non-finite or wrongly shaped samples are rejected (``rejected_values``);
+positions beyond ``plausible_range`` (1 m from the base, |roll| > 4 pi) are rejected
+as ``rejected_out_of_range``; the rest that lie outside the reachable workspace are
+clamped by the world (``targets_clamped`` counts the ticks). A non-finite prediction
+is never given to the arm (hold instead, ``nonfinite_predictions``).
+Measured for docs/safety.md: ``safe_stop_latency_s`` (last arrival -> safe stop),
+``stop_settle_s`` (safe stop -> tip slower than 1 mm/s), ``resumes`` and outages.
 """
 from __future__ import annotations
 
@@ -19,6 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dashboards.evaluation import StreamEvaluator
+from dashboards.live import duration_stats as _stats
 from predict.bank import PredictorBank, component_seed, standard_specs, with_predictor as _with
 from slave.world import World
 
@@ -39,6 +48,7 @@ class SlaveConfig:
     motion_period: float = 0.02       # the master's sample period (paper one-step horizon)
     hold_timeout: float = 0.2         # s without motion -> safe stop
     max_horizon: float = 0.3          # s past the newest sample beyond which we hold
+    plausible_range: float = 1.0      # m: |x|, |y|, |z| beyond this is garbage, not a pose
     force_noise: object | None = None  # a predict.models noise law with .sample(rng, size), or None
     model_params: dict = field(default_factory=lambda: dict(DEFAULT_MODEL_PARAMS))
     predictors: tuple[str, ...] | None = None   # subset of pf, kf, ekf, hold (default all)
@@ -62,6 +72,18 @@ class SlaveCore:
         self.safe_stops = 0
         self.held_ticks = 0
         self.rejected_values = 0
+        self.rejected_out_of_range = 0
+        self.targets_clamped = 0
+        self.nonfinite_predictions = 0
+        self.safe_stop_latency: list[float] = []    # s from the last arrival to each safe stop
+        self.stop_settle: list[float] = []          # s from each safe stop to tip speed < 1 mm/s
+        self.outages: list[float] = []              # s from each safe stop to the resume
+        self.resumes = 0
+        self._stopped_at: float | None = None
+        self._settling = False
+        self._prev_tip = None
+        self.home = np.array(self.world.state.tip, dtype=float)
+        self.max_excursion = 0.0
         self._frozen_target = None
         self.state = None
         self.contact_ticks = 0
@@ -74,6 +96,10 @@ class SlaveCore:
         values = np.array(values, dtype=float)    # writable copy: datagram views are read-only (and numba would compile anew)
         if values.shape != (4,) or not np.all(np.isfinite(values)):
             self.rejected_values += 1
+            return False
+        r = self.cfg.plausible_range
+        if abs(values[0]) > r or abs(values[1]) > r or abs(values[2]) > r or abs(values[3]) > 4 * np.pi:
+            self.rejected_out_of_range += 1
             return False
         if self.origin is None:
             self.origin = sample_time
@@ -98,6 +124,14 @@ class SlaveCore:
         """Advance one dt at slave time ``now``; returns (force_sent, force_true, world_state)."""
         target = self._target(now)
         self.state = self.world.step(target)
+        self.targets_clamped += bool(self.state.target_clamped)
+        tip = np.asarray(self.state.tip, dtype=float)
+        self.max_excursion = max(self.max_excursion, float(np.linalg.norm(tip[:3] - self.home[:3])))
+        if self._settling and self._prev_tip is not None:
+            if np.linalg.norm(tip[:3] - self._prev_tip[:3]) / self.cfg.dt < 1e-3:
+                self._settling = False
+                self.stop_settle.append(now - self._stopped_at)
+        self._prev_tip = tip
         f_true = np.asarray(self.state.force, dtype=float)
         self.contact_ticks += bool(self.state.in_contact)
         self.max_force = max(self.max_force, float(np.linalg.norm(f_true)))
@@ -115,7 +149,14 @@ class SlaveCore:
                 self.safe_stopped = True
                 self.safe_stops += 1
                 self._frozen_target = None
+                self.safe_stop_latency.append(now - self.last_arrival)
+                self._stopped_at = now
+                self._settling = True
             return self._hold_tip()
+        if self.safe_stopped:
+            self.resumes += 1
+            self.outages.append(now - self._stopped_at)
+            self._settling = False
         self.safe_stopped = False
         self._frozen_target = None
         horizon = min(now, last + self.cfg.max_horizon)
@@ -125,7 +166,11 @@ class SlaveCore:
         self.last_predictions = preds
         for name, est in preds.items():
             self.evaluator.add_prediction(name, now, est)
-        return preds[self.cfg.predictor]
+        target = preds[self.cfg.predictor]
+        if not np.all(np.isfinite(target)):
+            self.nonfinite_predictions += 1
+            return self._hold_tip()
+        return target
 
     def _hold_tip(self):
         if self._frozen_target is None:
@@ -140,7 +185,19 @@ class SlaveCore:
             "stream": "motion",
             "predictors": self.evaluator.scores(origin),
             "safety": {"safe_stops": self.safe_stops, "held_ticks": self.held_ticks,
-                       "rejected_values": self.rejected_values},
+                       "rejected_values": self.rejected_values,
+                       "rejected_out_of_range": self.rejected_out_of_range,
+                       "targets_clamped": self.targets_clamped,
+                       "nonfinite_predictions": self.nonfinite_predictions,
+                       "hold_timeout_s": self.cfg.hold_timeout,
+                       "safe_stop_latency_s": _stats(self.safe_stop_latency),
+                       "stop_settle_s": _stats(self.stop_settle),
+                       "resumes": self.resumes, "outage_s": _stats(self.outages),
+                       "safe_stopped_at_end": self.safe_stopped},
+            "arm": {"home": self.home.tolist(),
+                    "tip_end": None if self.state is None else list(map(float, self.state.tip)),
+                    "max_excursion_m": self.max_excursion},
             "pf": pf,
             "contact": {"ticks": self.contact_ticks, "max_force_n": self.max_force},
         }
+
