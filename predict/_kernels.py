@@ -323,3 +323,144 @@ def contact_pf_step(state, X, lw, w, ess, y, u, sq, pflip, obs, eps, fmax, fr, t
     if not normalise(lw, w, ess):
         return -1
     return _resample_fused(state, X, lw, w, ess, thr, buf, idx)
+
+
+# ----------------------------------------------------------------- contact: the whole observe in one call
+# Per-axis bookkeeping of ContactModel lives in one (CS_ROWS, A) float array S (rows below) and the
+# constants in one parameter vector P, so the per-sample work (input velocity, friction term, walk
+# sds, side commit, rescue check) runs here instead of in Python.
+CS_V, CS_ULAST, CS_UEFF, CS_FR, CS_STREAK, CS_LEARN, CS_FIXED, CS_MINRES, CS_FRIC, CS_BAD = range(10)
+CS_ROWS = 10
+# P: 0 eps, 1 fmax, 2 lag, 3 v_slip, 4 flip_rate, 5 q_c, 6 q_logk, 7 q_b, 8 q_mu, 9 obs sd, 10 obs mean,
+#    11 commit_n, 12 normal axis (-1: none), 13 has u_last (0/1), 14 fn (|normal force| at the last sample)
+CP_SIZE = 15
+
+
+@njit(cache=True)
+def contact_input(S, P, u, dt):
+    """The input's 10 ms EMA velocity, u_eff = u - lag v and the friction term (ContactModel._observe_input)."""
+    A = u.shape[0]
+    has = P[13] != 0.0
+    a = min(1.0, dt / 0.01)
+    for j in range(A):
+        if has and dt > 0:
+            S[CS_V, j] = (1 - a) * S[CS_V, j] + a * (u[j] - S[CS_ULAST, j]) / dt
+        S[CS_ULAST, j] = u[j]
+        S[CS_UEFF, j] = u[j] - P[2] * S[CS_V, j]
+        S[CS_FR, j] = P[14] * math.tanh(S[CS_V, j] / P[3]) if S[CS_FRIC, j] != 0.0 else 0.0
+    P[13] = 1.0
+
+
+@njit(cache=True)
+def contact_walk(S, P, dt, sq, pflip):
+    """Random-walk sds (A, 3) and side-flip probabilities (A,) over dt (ContactModel._walk)."""
+    A = S.shape[1]
+    s0, s1, s2 = math.sqrt(P[5] * dt), math.sqrt(P[6] * dt), math.sqrt(P[7] * dt)
+    sm = math.sqrt(P[8] * dt)
+    pf = -math.expm1(-P[4] * dt)
+    for a in range(A):
+        sq[a, 0] = s0
+        sq[a, 1] = sm if S[CS_FRIC, a] != 0.0 else s1
+        sq[a, 2] = s2
+        pflip[a] = pf if S[CS_LEARN, a] != 0.0 else 0.0
+
+
+@njit(cache=True)
+def contact_commit(X, y, S, P):
+    """After the weights: |normal force| at this sample, side commit, and the axes no particle explains
+    within 3 sd (S[CS_BAD]); returns their number (ContactModel.rescue's bookkeeping)."""
+    N, A, _ = X.shape
+    sd, om = P[9], P[10]
+    nrm = int(P[12])
+    if nrm >= 0 and S[CS_LEARN, nrm] == 0.0:
+        P[14] = max(0.0, -S[CS_FIXED, nrm] * (y[nrm] - om))
+    else:
+        P[14] = 0.0
+    for a in range(A):
+        if S[CS_LEARN, a] == 0.0:
+            continue
+        ya = y[a] - om
+        s = 1.0 if ya > 3 * sd else (-1.0 if ya < -3 * sd else 0.0)
+        st = S[CS_STREAK, a]
+        st = st + s if s != 0 and s * st >= 0 else s
+        S[CS_STREAK, a] = st
+        if abs(st) >= P[11]:
+            side = -math.copysign(1.0, st)
+            S[CS_LEARN, a] = 0.0
+            S[CS_FIXED, a] = side
+            ue = S[CS_UEFF, a]
+            for i in range(N):
+                if X[i, a, 0] != side:
+                    X[i, a, 0] = side
+                    X[i, a, 1] = ue - side * abs(ya) / math.exp(X[i, a, 2])
+                X[i, a, 3] = 0.0
+    nbad = 0
+    lim = 3.0 * sd
+    for a in range(A):
+        b = S[CS_MINRES, a] > lim
+        S[CS_BAD, a] = 1.0 if b else 0.0
+        nbad += b
+    return nbad
+
+
+@njit(cache=True)
+def contact_observe(state, X, lw, w, ess, dt, y, u, S, P, obs, thr, norm, buf, idx):
+    """The fused contact observe: input features, walk, sample, weight (minres), normalise, systematic
+    resampling of low-ESS axes (when buf is non-empty), then contact_commit.  Returns (r, nbad):
+    r as cv_pf_step; nbad = -1 when the commit is left to the caller (it resamples first, or r < 0)."""
+    N, A, _ = X.shape
+    contact_input(S, P, u, dt)
+    sq = np.empty((A, 3))
+    pflip = np.empty(A)
+    contact_walk(S, P, dt, sq, pflip)
+    n = N * A
+    Z = np.empty(3 * n)
+    fill_normal(state, Z)
+    U = np.empty(n)
+    fill_uniform(state, U)
+    contact_sample(X, sq, pflip, Z, U)
+    ue = S[CS_UEFF]
+    fr = S[CS_FR]
+    minres = S[CS_MINRES]
+    contact_loglik(X, y, ue, lw, obs, P[0], P[1], fr, minres)
+    if not norm:
+        return 0, -1
+    if not normalise(lw, w, ess):
+        return -1, -1
+    r = _resample_fused(state, X, lw, w, ess, thr, buf, idx)
+    if r > 0 and buf.shape[0] != N:
+        return r, -1
+    return r, contact_commit(X, y, S, P)
+
+
+@njit(cache=True)
+def contact_predict_full(X, w, u, tau, S, P, out):
+    """Prediction at tau after the last sample (ContactModel.fused_predict): u_eff and velocity from the
+    secant blended with the EMA velocity (T = 10 ms), hinge/level outputs, then Coulomb friction with the
+    predicted normal force."""
+    N, A, _ = X.shape
+    T = 0.01
+    has = P[13] != 0.0
+    eps, fmax, lag = P[0], P[1], P[2]
+    v = np.empty(A)
+    for a in range(A):
+        if has:
+            v[a] = (u[a] - S[CS_ULAST, a] + S[CS_V, a] * T) / (tau + T)
+            ue = u[a] - lag * v[a]
+        else:
+            v[a] = 0.0
+            ue = u[a]
+        acc = 0.0
+        for i in range(N):
+            acc += w[i, a] * contact_force(X[i, a, 0], X[i, a, 1], X[i, a, 2], X[i, a, 3], ue, eps, fmax, 0.0)
+        out[a] = acc
+    nrm = int(P[12])
+    fn = 0.0
+    if nrm >= 0 and S[CS_LEARN, nrm] == 0.0:
+        fn = max(0.0, -S[CS_FIXED, nrm] * out[nrm])
+    for a in range(A):
+        if S[CS_FRIC, a] != 0.0:
+            mu = 0.0
+            for i in range(N):
+                mu += w[i, a] * abs(X[i, a, 2])
+            out[a] -= mu * fn * math.tanh(v[a] / P[3])

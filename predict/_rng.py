@@ -55,40 +55,67 @@ def _i32(s):
     return v - 4294967296 if v >= 2147483648 else v
 
 
+@njit(cache=True, inline="always")
+def _mix(x):
+    z = (x ^ (x >> uint64(30))) * uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> uint64(27))) * uint64(0x94D049BB133111EB)
+    return z ^ (z >> uint64(31))
+
+
+_GOLDEN = 0x9E3779B97F4A7C15
+_U53 = 1.0 / 9007199254740992.0
+
+
+# The fill loops carry the splitmix64 counter in a local (a register) and store it back once: the same
+# stream as _next/_uni/_i32 (tests check it), ~1.7x faster than updating s[0] on every draw.
 @njit(cache=True)
 def fill_uniform(s, out):
+    x = s[0]
+    G = uint64(_GOLDEN)
     for i in range(out.shape[0]):
-        out[i] = _uni(s)
+        x += G
+        out[i] = (_mix(x) >> uint64(11)) * _U53
+    s[0] = x
 
 
 @njit(cache=True)
 def fill_normal(s, out):
     kn, wn, fn = KN, WN, FN                           # globals: frozen into the compiled code
     r = 3.442620
+    x = s[0]
+    G = uint64(_GOLDEN)
     for i in range(out.shape[0]):
-        hz = _i32(s)
+        x += G
+        v = np.int64(_mix(x) >> uint64(32))
+        hz = v - 4294967296 if v >= 2147483648 else v
         iz = hz & 127
         if abs(hz) < kn[iz]:
             out[i] = hz * wn[iz]
             continue
         while True:                                   # the rare slow path (~1.5 %)
-            x = hz * wn[iz]
+            xx = hz * wn[iz]
             if iz == 0:
                 while True:
-                    x = -math.log(1.0 - _uni(s)) * 0.2904764
-                    y = -math.log(1.0 - _uni(s))
-                    if y + y >= x * x:
+                    x += G
+                    xx = -math.log(1.0 - (_mix(x) >> uint64(11)) * _U53) * 0.2904764
+                    x += G
+                    yy = -math.log(1.0 - (_mix(x) >> uint64(11)) * _U53)
+                    if yy + yy >= xx * xx:
                         break
-                out[i] = r + x if hz > 0 else -r - x
+                out[i] = r + xx if hz > 0 else -r - xx
                 break
-            if fn[iz] + _uni(s) * (fn[iz - 1] - fn[iz]) < math.exp(-0.5 * x * x):
-                out[i] = x
+            x += G
+            if fn[iz] + ((_mix(x) >> uint64(11)) * _U53) * (fn[iz - 1] - fn[iz]) < math.exp(-0.5 * xx * xx):
+                out[i] = xx
                 break
-            hz = _i32(s)
+            x += G
+            v = np.int64(_mix(x) >> uint64(32))
+            hz = v - 4294967296 if v >= 2147483648 else v
             iz = hz & 127
             if abs(hz) < kn[iz]:
                 out[i] = hz * wn[iz]
                 break
+    s[0] = x
 
 
 class FastRNG:

@@ -5,6 +5,9 @@ import math
 
 import numpy as np
 
+_F64 = np.dtype(np.float64)
+_isfinite = math.isfinite
+
 
 class Predictor:
     """observe(sample_time, value, u) / predict(time, u) with late, lost and out-of-order samples.
@@ -17,6 +20,7 @@ class Predictor:
 
     def __init__(self, dim: int):
         self.dim = int(dim)
+        self._shape = (self.dim,)
         self.reset()
 
     def reset(self):
@@ -26,6 +30,9 @@ class Predictor:
         self._reset_state()
 
     def _vec(self, value, what):
+        """value as a 1-D float64 array of length dim (no copy when it already is one)."""
+        if type(value) is np.ndarray and value.dtype is _F64 and value.shape == self._shape:
+            return value                                    # hot path: no conversion, no copy
         if self.dim == 1 and type(value) is float:          # hot path of 1-D loops
             return np.array((value,))
         a = np.asarray(value, dtype=float).reshape(-1)
@@ -38,8 +45,9 @@ class Predictor:
         t = float(sample_time)
         y = self._vec(value, "value")
         uu = None if u is None else self._vec(u, "u")
-        if not (math.isfinite(t) and all(map(math.isfinite, y.tolist()))
-                and (uu is None or all(map(math.isfinite, uu.tolist())))):
+        # sum() of the few values is finite iff all are (overflow of finite values falls back to the exact test)
+        if not (math.isfinite(t) and (_isfinite(sum(y.tolist())) or all(map(_isfinite, y.tolist())))
+                and (uu is None or _isfinite(sum(uu.tolist())) or all(map(_isfinite, uu.tolist())))):
             self._counts["nonfinite"] += 1
             return False
         last = self.last_sample_time
@@ -57,10 +65,12 @@ class Predictor:
 
     def predict(self, time: float, u=None) -> np.ndarray:
         """Estimate of the true value at `time` (NaN before the first sample); state untouched."""
-        if self.last_sample_time is None:
+        last = self.last_sample_time
+        if last is None:
             return np.full(self.dim, np.nan)
         uu = self._last_u if u is None else self._vec(u, "u")
-        return self._predict(max(float(time) - self.last_sample_time, 0.0), uu)
+        tau = float(time) - last
+        return self._predict(0.0 if tau < 0.0 else tau, uu)     # = max(tau, 0.0), NaN kept
 
     def diagnostics(self) -> dict:
         d = dict(self._counts)

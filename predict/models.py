@@ -380,18 +380,37 @@ class ContactModel(Model):
         self._fric = (~self._learn0) & (self._fixed0 == 0) & bool(friction) & (self._normal >= 0)
         self.mu_max, self.q_mu, self.v_slip, self.lag = float(mu_max), float(q_mu), float(v_slip), float(lag)
         self.commit_n = int(commit_n)
+        # per-axis bookkeeping in one array and the constants in one vector, so the fused kernel
+        # (_kernels.contact_observe) does the per-sample work; the attributes below are views into them
+        self._S = np.zeros((K.CS_ROWS, self.dim))
+        self._P = np.zeros(K.CP_SIZE)
+        self._P[:13] = (self.eps, self.f_max, self.lag, self.v_slip, self.flip_rate, q_c, q_logk, q_b, self.q_mu,
+                        math.sqrt(self.obs_var), self.obs_mean, self.commit_n, self._normal)
+        S = self._S
+        self._v, self._u_last_arr, self._ueff, self._fr = S[K.CS_V], S[K.CS_ULAST], S[K.CS_UEFF], S[K.CS_FR]
+        self._streak, self._learn, self._fixed = S[K.CS_STREAK], S[K.CS_LEARN], S[K.CS_FIXED]
+        self._minres, self._bad = S[K.CS_MINRES], S[K.CS_BAD]
+        S[K.CS_FRIC] = self._fric
+        self._sq, self._pflip = np.empty((self.dim, 3)), np.empty(self.dim)
+        self._nbad = -1
         self.reset()
 
     def reset(self):
         """Per-stream bookkeeping (committed sides, the input's velocity): called at init."""
-        self._learn, self._fixed = self._learn0.copy(), self._fixed0.copy()
-        self._streak = np.zeros(self.dim)
-        self._minres = np.zeros(self.dim)
-        self._u_last = None
-        self._v = np.zeros(self.dim)
-        self._fn = 0.0
-        self._fr = np.zeros(self.dim)
-        self._ueff = np.zeros(self.dim)
+        S = self._S
+        S[K.CS_LEARN], S[K.CS_FIXED] = self._learn0, self._fixed0
+        for r in (K.CS_STREAK, K.CS_MINRES, K.CS_ULAST, K.CS_V, K.CS_FR, K.CS_UEFF, K.CS_BAD):
+            S[r] = 0.0
+        self._P[13] = self._P[14] = 0.0          # no input seen yet; |f_n| = 0
+        self._nbad = -1
+
+    @property
+    def _u_last(self):
+        return self._u_last_arr.copy() if self._P[13] else None
+
+    @property
+    def _fn(self) -> float:
+        return float(self._P[14])
 
     def committed_sides(self) -> list:
         """Per axis: the committed/fixed side (-1, 0, +1), or NaN while still learning it."""
@@ -399,23 +418,23 @@ class ContactModel(Model):
 
     # -- input features (deterministic, shared by all particles) -------------------------------
     def _observe_input(self, u, dt):
-        u = np.asarray(self._u(u), dtype=float)
-        if self._u_last is not None and dt > 0:
-            a = min(1.0, dt / 0.01)                   # 10 ms EMA of the input's velocity
-            self._v = (1 - a) * self._v + a * (u - self._u_last) / dt
-        self._u_last = u.copy()
-        self._ueff = u - self.lag * self._v
-        self._fr = np.where(self._fric, self._fn * np.tanh(self._v / self.v_slip), 0.0)
+        K.contact_input(self._S, self._P, self._uvec(u), float(dt))
         return self._ueff
+
+    def _uvec(self, u):
+        u = self._u(u)
+        if type(u) is not np.ndarray or u.dtype != np.float64 or u.ndim != 1:
+            u = np.asarray(u, dtype=float).reshape(-1)
+        return u
 
     def _predict_input(self, u, tau):
         """u_eff and the velocity at prediction time: the secant from the last sample blended with
         the last velocity (T = 10 ms), so tau = 0 gives the observation-time value."""
         u = np.asarray(self._u(u), dtype=float)
-        if self._u_last is None:
+        if not self._P[13]:
             return u, np.zeros(self.dim)
         T = 0.01
-        v = (u - self._u_last + self._v * T) / (tau + T)
+        v = (u - self._u_last_arr + self._v * T) / (tau + T)
         return u - self.lag * v, v
 
     def init(self, rng, n, y, u=None):
@@ -435,9 +454,8 @@ class ContactModel(Model):
         return u
 
     def _walk(self, dt):
-        sq = np.tile(np.sqrt(self.q * dt), (self.dim, 1))
-        sq[self._fric, 1] = math.sqrt(self.q_mu * dt)
-        return sq, np.where(self._learn, -math.expm1(-self.flip_rate * dt), 0.0)
+        K.contact_walk(self._S, self._P, float(dt), self._sq, self._pflip)
+        return self._sq, self._pflip
 
     def sample(self, rng, X, dt, u=None):
         out = np.array(X, dtype=float, order="C")
@@ -464,42 +482,31 @@ class ContactModel(Model):
         return lw
 
     def fused_step(self, rng, X, lw, w, ess, dt, y, u, thr, norm, buf, idx):
-        ue = self._observe_input(u, dt)
-        sq, pflip = self._walk(dt)
-        return K.contact_pf_step(rng.state, X, lw, w, ess, y, ue, sq, pflip, self._obs, self.eps, self.f_max,
-                                 self._fr, thr, self._minres, norm, buf, idx)
+        r, self._nbad = K.contact_observe(rng.state, X, lw, w, ess, dt, y, self._uvec(u), self._S, self._P,
+                                          self._obs, thr, norm, buf, idx)
+        return r
 
     def _commit(self, X, y):
-        """Commit a learned side after commit_n consecutive samples beyond 3 sd of one sign; from then on
-        the axis's side is fixed (all particles take it) and never flips."""
-        sd = math.sqrt(self.obs_var)
-        ya = y - self.obs_mean
-        for a in np.flatnonzero(self._learn):
-            s = 1.0 if ya[a] > 3 * sd else (-1.0 if ya[a] < -3 * sd else 0.0)
-            self._streak[a] = self._streak[a] + s if s != 0 and s * self._streak[a] >= 0 else s
-            if abs(self._streak[a]) >= self.commit_n:
-                side = -math.copysign(1.0, self._streak[a])      # force > 0: obstacle on the - side
-                self._learn[a], self._fixed[a] = False, side
-                wrong = X[:, a, 0] != side
-                X[wrong, a, 0] = side
-                X[wrong, a, 1] = self._ueff[a] - side * abs(ya[a]) / np.exp(X[wrong, a, 2])
-                X[:, a, 3] = 0.0
+        """|f_n| at this sample, then commit a learned side after commit_n consecutive samples beyond
+        3 sd of one sign (from then on the axis's side is fixed, all particles take it, it never flips);
+        returns how many axes no particle explains within 3 sd (kernel: _kernels.contact_commit)."""
+        return K.contact_commit(X, y, self._S, self._P)
 
     def rescue(self, rng, X, y, u):
         """Sensor resetting: on axes where no particle explains y within 3 sd, replace a fraction
         `inject` of the particles by hypotheses that fit (u, y) exactly: on a learned axis half a hinge
         (side from the sign of y, k from its prior, c = u - side * |y| / k) and half a level (side 0, b = y);
         on a fixed hinge axis only hinges of its side, and only if y pushes the right way; on a level
-        axis a level.  Returns the axes touched (a heuristic mixture proposal; inject=0 turns it off)."""
-        self._fn = float(max(0.0, -self._fixed[self._normal] * (y[self._normal] - self.obs_mean))) \
-            if self._normal >= 0 and not self._learn[self._normal] else 0.0
-        self._commit(X, y)
-        bad = np.flatnonzero(self._minres > 3.0 * math.sqrt(self.obs_var))
+        axis a level.  Returns the axes touched (a heuristic mixture proposal; inject=0 turns it off).
+        The bookkeeping before it (_commit) already ran in the fused kernel when _nbad >= 0."""
+        nbad, self._nbad = self._nbad, -1
+        if nbad < 0:
+            nbad = self._commit(X, y)
         m = int(math.ceil(self.inject * X.shape[0]))
-        if not bad.size or m == 0:
-            return bad[:0]
+        if nbad == 0 or m == 0:
+            return _NOAXES
         touched = []
-        for a in bad:
+        for a in np.flatnonzero(self._bad):
             ya = y[a] - self.obs_mean
             if self._learn[a]:
                 side = np.where(np.arange(m) % 2 == 0, -1.0 if ya > 0 else 1.0, 0.0)
@@ -519,16 +526,10 @@ class ContactModel(Model):
         return np.asarray(touched, dtype=np.intp)
 
     def fused_predict(self, X, w, tau, u, out):
-        ue, v = self._predict_input(u, tau)
-        zero = np.zeros(self.dim)
-        K.contact_predict(X, w, ue, self.eps, self.f_max, zero, out)
-        if self._fric.any():
-            fn = max(0.0, -self._fixed[self._normal] * out[self._normal]) if not self._learn[self._normal] else 0.0
-            for a in np.flatnonzero(self._fric):
-                mu = float(np.dot(w[:, a], np.abs(X[:, a, 2])))
-                out[a] -= mu * fn * math.tanh(v[a] / self.v_slip)
+        K.contact_predict_full(X, w, self._uvec(u), tau, self._S, self._P, out)
 
 
+_NOAXES = np.empty(0, dtype=np.intp)
 _EMPTY = np.empty(0)
 
 MODELS = {"motion": MotionModel, "force": ForceModel, "contact": ContactModel}
