@@ -78,6 +78,7 @@ def run(argv=None) -> int:
     received = 0
     sent = 0
     resync = Resync()
+    unsynced = 0
     end_ns = int((t0 + duration) * 1e9)
     for _ in range(3):          # announce the session (the slave accepts a restarted master at once)
         link.hello()
@@ -95,6 +96,9 @@ def run(argv=None) -> int:
                     log.info("slave session changed (%x -> %x): predictors reset; resync %.1f ms",
                              old, msg.session, resync.events[-1]["resync_s"] * 1e3)
                     core.reset_session()
+                if not link.synced:           # no clock-offset estimate yet: its time stamp
+                    unsynced += 1             # cannot be put on our clock (a 3.7 s offset would
+                    continue                  # make it look 3.7 s old): drop, count
                 t_s = sample_clock.local(link, msg)
                 delays.add(now - t_s)
                 core.on_force(t_s, now, msg.values, msg.truth)
@@ -129,6 +133,7 @@ def run(argv=None) -> int:
         summary["link"] = {"rejected": dict(link.rejected), **link.stats()}
         summary["delay_ms"] = delays.summary()
         summary["resync"] = resync.summary()
+        summary["samples"]["unsynced"] = unsynced
         summary["socket"] = {"rcvbuf": rcvbuf, "local": list(sock.getsockname()[:2])}
         summary["device"] = {**core.device.counters, "peak_force_n": core.device.peak_force,
                              "continuous_force_n": core.device.continuous_force,

@@ -89,6 +89,7 @@ def run(argv=None) -> int:
     received = 0
     sent = 0
     resync = Resync()
+    unsynced = 0
     end_ns = None if args.duration is None else pacer.start_ns + int(args.duration * 1e9)
     try:
         while not stop.stop and (end_ns is None or clock() < end_ns):
@@ -109,6 +110,9 @@ def run(argv=None) -> int:
                 elif old is None:
                     for _ in range(3):
                         link.hello()
+                if not link.synced:           # no clock-offset estimate yet: its time stamp
+                    unsynced += 1             # cannot be put on our clock (a 3.7 s offset would
+                    continue                  # make it look 3.7 s old): drop, count
                 t_s = sample_clock.local(link, msg)
                 delays.add(now - t_s)
                 if now - t_s > 1.0 and delays.n < 50:
@@ -149,6 +153,7 @@ def run(argv=None) -> int:
         summary["link"] = {"rejected": dict(link.rejected), **link.stats()}
         summary["delay_ms"] = delays.summary()
         summary["resync"] = resync.summary()
+        summary["samples"]["unsynced"] = unsynced
         summary["socket"] = {"rcvbuf": rcvbuf, "local": list(sock.getsockname()[:2])}
         summary["seed"] = args.seed
         summary["scenario"] = sc.name
