@@ -16,8 +16,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import gammaln
-
 from . import _kernels as K
 
 __all__ = ["GaussianNoise", "GammaNoise", "Model", "MotionModel", "ForceModel", "ContactModel",
@@ -101,6 +99,8 @@ class GammaNoise:
         return rng.gamma(n * self.shape, self.scale, size) - n * self.offset
 
     def logpdf(self, x):
+        from scipy.special import gammaln          # here: importing scipy.special costs ~0.3 s
+
         z = np.asarray(x, dtype=float) + self.offset
         a, th = self.shape, self.scale
         with np.errstate(divide="ignore", invalid="ignore"):

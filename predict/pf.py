@@ -4,7 +4,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.stats import norm
+from statistics import NormalDist
 
 from . import _kernels as K
 from ._rng import FastRNG
@@ -49,7 +49,7 @@ class ParticleFilter(Predictor):
             raise ValueError(f"ess_threshold is a fraction of N in [0, 1], got {ess_threshold}")
         self.resampler_name, self._resample = resampler, RESAMPLERS[resampler]
         self.ess_threshold = float(ess_threshold)
-        self.kld = (int(kld_min), int(kld_max), float(kld_epsilon), float(norm.ppf(1 - kld_delta)))
+        self.kld = (int(kld_min), int(kld_max), float(kld_epsilon), NormalDist().inv_cdf(1 - kld_delta))
         self.seed = seed
         super().__init__(model.dim)
 
@@ -80,7 +80,9 @@ class ParticleFilter(Predictor):
         self.w = np.full((n, self.dim), 1.0 / n)
         self.ess = np.full(self.dim, float(n))
 
-    _NUMPY_NORM = 2048        # from this N on numpy's SIMD exp normalises faster than the scalar kernel
+    # From this N on, weights are normalised with numpy instead of in the fused kernel.  Measured after the
+    # RNG speed-up: the fused kernel is faster at every N tried (N=10,000: 247 vs 311 us), so it is off.
+    _NUMPY_NORM = 1 << 62
 
     def _fast(self):
         return hasattr(self.model, "fused_step") and (self.resampler_name == "systematic" or self.adaptive)

@@ -197,3 +197,25 @@ def test_contact_fixed_side_axes_and_force_bound():
     m = predict.models.ContactModel(dim=1, f_max=5.0, eps=1e-6)
     X = np.array([[[1.0, 0.30, math.log(1e4), 0.0]]])
     assert m.output(X, np.array([0.40]))[0, 0] == pytest.approx(-5.0)
+
+
+def test_contact_fused_kernel_equals_generic_path_3d():
+    """3-D contact with a learned hinge axis and two friction axes: the fused observe (input velocity,
+    walk, weights, resampling, side commit, rescue check in numba) equals the model-method path."""
+    rng = np.random.default_rng(5)
+    t = np.arange(0, 1.5, 1e-3)
+    u = np.stack([0.315 + 0.035 * np.sin(2 * np.pi * 0.8 * t), 0.02 * np.sin(2 * np.pi * 0.5 * t), 0.05 + 0 * t], 1)
+    fx = -300 * np.maximum(u[:, 0] - 0.335, 0)
+    f = np.stack([fx, 0.3 * np.abs(fx) * np.tanh(np.gradient(u[:, 1], t) / 0.01), 0 * t], 1)
+    y = f + GammaNoise(2, 1 / 3).sample(rng, f.shape)
+    kw = dict(model="contact", dim=3, side=(np.nan, 0, 0), q_b=1.0, f_max=10, k_max=600, seed=2)
+    a, b = predict.make("pf", **kw), predict.make("pf", **kw)
+    b._use_fast = False
+    for i in range(t.size):
+        a.observe(t[i], y[i].copy(), u[i].copy()); b.observe(t[i], y[i].copy(), u[i].copy())
+    da, db = a.diagnostics(), b.diagnostics()
+    assert da["rescues"] == db["rescues"] > 0 and da["resamples"] == db["resamples"] > 0
+    assert da["sides"] == db["sides"] and da["sides"][0] in (-1.0, 1.0)
+    assert np.array_equal(a.X, b.X) and np.array_equal(a.w, b.w)
+    # the fused prediction also predicts the friction term; the hinge axis is the same in both
+    assert np.allclose(a.predict(1.6, u[-1])[0], b.predict(1.6, u[-1])[0], rtol=1e-12, atol=1e-12)

@@ -21,3 +21,55 @@ def test_fast_uniforms_and_seeding():
     assert not np.array_equal(a.standard_normal(100), FastRNG(np.random.default_rng(4)).standard_normal(100))
     c = a.copy()
     assert np.array_equal(a.random(10), c.random(10))
+
+
+
+def test_fill_loops_give_the_per_draw_stream():
+    """fill_normal/fill_uniform keep the counter in a local: the same numbers as the per-draw functions
+    (_uni/_i32 updating the state array each time), including the ziggurat's slow paths."""
+    import math
+
+    from numba import njit
+
+    from predict._rng import FN, KN, WN, _i32, _uni, fill_normal, fill_uniform
+
+    @njit
+    def ref_uniform(s, out):
+        for i in range(out.shape[0]):
+            out[i] = _uni(s)
+
+    @njit
+    def ref_normal(s, out):
+        kn, wn, fn = KN, WN, FN
+        for i in range(out.shape[0]):
+            hz = _i32(s)
+            iz = hz & 127
+            if abs(hz) < kn[iz]:
+                out[i] = hz * wn[iz]
+                continue
+            while True:
+                x = hz * wn[iz]
+                if iz == 0:
+                    while True:
+                        x = -math.log(1.0 - _uni(s)) * 0.2904764
+                        y = -math.log(1.0 - _uni(s))
+                        if y + y >= x * x:
+                            break
+                    out[i] = 3.442620 + x if hz > 0 else -3.442620 - x
+                    break
+                if fn[iz] + _uni(s) * (fn[iz - 1] - fn[iz]) < math.exp(-0.5 * x * x):
+                    out[i] = x
+                    break
+                hz = _i32(s)
+                iz = hz & 127
+                if abs(hz) < kn[iz]:
+                    out[i] = hz * wn[iz]
+                    break
+
+    for fast, ref, n in ((fill_uniform, ref_uniform, 1000), (fill_normal, ref_normal, 200_000)):
+        s1 = np.array([12345], dtype=np.uint64)
+        s2 = s1.copy()
+        a, b = np.empty(n), np.empty(n)
+        fast(s1, a)
+        ref(s2, b)
+        assert np.array_equal(a, b) and s1[0] == s2[0]
