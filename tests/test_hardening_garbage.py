@@ -13,6 +13,7 @@ peer only. The default suite fuzzes 20,000 datagrams per process; the slow test
 from __future__ import annotations
 
 import signal
+import time
 
 import pytest
 
@@ -21,18 +22,19 @@ from test_hardening_common import blast, expected_causes, fuzz, system, total, u
 CODEC_CAUSES = ("short", "oversize", "magic", "version", "kind", "flags", "length", "untagged", "tag", "nonfinite")
 
 
-def fuzz_run(tmp, n: int, master_duration: float):
+def fuzz_run(tmp, n: int, master_duration: float, per_ms: int = 40):
     n_proc, s, m, ports = system(tmp, master_duration=master_duration)
     s.wait_for("paired with peer session", 20)
     m.wait_for("paired with peer session", 20)
     data_s, data_m = fuzz(n, seed=1), fuzz(n, seed=2)
     tx = udp()
     try:
-        took_s = blast(tx, ("127.0.0.1", ports["slave"]), data_s)
-        took_m = blast(tx, ("127.0.0.1", ports["master"]), data_m)
+        took_s = blast(tx, ("127.0.0.1", ports["slave"]), data_s, per_ms)
+        took_m = blast(tx, ("127.0.0.1", ports["master"]), data_m, per_ms)
     finally:
         tx.close()
-    assert m.wait(master_duration + 30) == 0, m.text()[-3000:]
+    time.sleep(0.3)
+    assert m.stop(signal.SIGTERM) == 0, m.text()[-3000:]       # the master was told to run far longer
     assert s.stop(signal.SIGINT) == 0, s.text()[-3000:]
     assert n_proc.stop(signal.SIGTERM) == 0
     return {"slave": s.summary(), "master": m.summary(), "slave_log": s.text(), "master_log": m.text(),
@@ -42,7 +44,7 @@ def fuzz_run(tmp, n: int, master_duration: float):
 
 @pytest.fixture(scope="module")
 def fuzzed(tmp_path_factory):
-    return fuzz_run(tmp_path_factory.mktemp("fuzz"), 20_000, master_duration=6.0)
+    return fuzz_run(tmp_path_factory.mktemp("fuzz"), 20_000, master_duration=120.0)
 
 
 def check(run, side):
@@ -74,7 +76,7 @@ def test_fuzz_into_slave_counted_by_cause(fuzzed):
 def test_fuzz_into_master_counted_by_cause(fuzzed):
     rej = check(fuzzed, "master")
     m = fuzzed["master"]
-    assert m["stopped_by"] == "duration"
+    assert m["stopped_by"] == "SIGTERM"
     print("master fuzz", fuzzed["n"], {k: v for k, v in rej.items() if v}, "loop", m["loop"])
 
 
@@ -91,7 +93,9 @@ def test_without_key_slave_pairs_with_first_peer_only_and_logs_it(fuzzed):
 
 @pytest.mark.slow
 def test_fuzz_100k_into_each_process(tmp_path):
-    run = fuzz_run(tmp_path, 100_000, master_duration=12.0)
+    # 15 per ms: a loaded machine stalls a loop for ~100 ms now and then; faster, the kernel
+    # drops datagrams past the 4 MiB receive buffer before the link can count them
+    run = fuzz_run(tmp_path, 100_000, master_duration=120.0, per_ms=15)
     for side in ("slave", "master"):
         rej = check(run, side)
         print(side, "fuzz 100000", {k: v for k, v in rej.items() if v}, "loop", run[side]["loop"],

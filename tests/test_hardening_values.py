@@ -35,13 +35,17 @@ def fake_master(port, out):
     link = Link(sock, peer=("127.0.0.1", port))
     addr = ("127.0.0.1", port)
     home = np.array([0.30, 0.0, 0.05, 0.0])
-    send = lambda v: link.send(Kind.MOTION, np.asarray(v, float), time.monotonic_ns(), truth=np.asarray(v, float))
+    # receive too: the echo of the slave's force gives the slave its clock-offset estimate
+    send = lambda v: (link.receive(), link.send(Kind.MOTION, np.asarray(v, float), time.monotonic_ns(),
+                                                truth=np.asarray(v, float)))
     link.hello()
     pace(0.02, 25, lambda i: send(home))                                  # 0.5 s of good motion
+    link.receive()
     for i in range(N_NAN):
         sock.sendto(hand_built([np.nan, np.inf, -np.inf, np.nan][: 1 + i % 4] + [0.3] * (3 - i % 4),
                                session=link.session, seq=10_000 + i), addr)
     for _ in range(N_SHAPE):
+        link.receive()
         link.send(Kind.MOTION, np.array([0.3, 0.0, 0.05]), time.monotonic_ns())
     for _ in range(N_ABSURD):
         link.send(Kind.MOTION, np.array([50.0, -1e9, 0.05, 0.0]), time.monotonic_ns())
