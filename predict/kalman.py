@@ -55,7 +55,7 @@ class ExtendedKalmanFilter(Predictor):
 
     def _predict(self, tau, u):
         if self._fast:
-            out = np.empty(self.dim)
+            out = np.empty(self._shape)
             self.model.ekf_predict(self.x, tau, u, out)
             return out
         return self.model.output(self.model.mean(self.x, tau, u), u)

@@ -274,7 +274,8 @@ class MotionModel(Model):
                             thr, norm, buf, idx)
 
     def fused_predict(self, X, w, tau, u, out):
-        K.cv_predict(X, w, tau, self._levy_mean(tau), self._sgn, self._hg, self.eps, out)
+        K.cv_predict(X, w, tau, 0.0 if self.state_noise is None else self._levy_mean(tau), self._sgn, self._hg,
+                     self.eps, out)
 
     def ekf_step(self, x, P, dt, y, u):
         lvar = 0.0 if self.state_noise is None else (dt / self.step) * self.state_noise.var
@@ -282,7 +283,8 @@ class MotionModel(Model):
                     self._sgn, self._hg, self.eps)
 
     def ekf_predict(self, x, tau, u, out):
-        K.ekf2_predict(x, tau, self._levy_mean(tau), self._sgn, self._hg, self.eps, out)
+        K.ekf2_predict(x, tau, 0.0 if self.state_noise is None else self._levy_mean(tau), self._sgn, self._hg,
+                       self.eps, out)
 
     def mean(self, X, dt, u=None):
         out = X.copy()
