@@ -55,7 +55,8 @@ def main(argv: list[str] | None = None) -> int:
         return snapshot_main(rest)
     if command in _LAZY:
         return _lazy(command, rest)
-    print(f"python -m dashboards: unknown command {command!r}\n\n{USAGE}", file=sys.stderr)
+    print(f"python -m dashboards: error: unknown command {command!r}; choose from record, snapshot, "
+          f"{', '.join(_LAZY)} (see --help)", file=sys.stderr)
     return 2
 
 

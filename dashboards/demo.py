@@ -90,8 +90,20 @@ def parse_args(argv):
     return p.parse_args(argv)
 
 
+def check_inputs(args) -> None:
+    """Reject a bad scenario or impairment here, in one line, before any process starts."""
+    from master.scenario import load_scenario
+    from netem.impair import make_paths
+    try:
+        load_scenario(args.scenario)
+        make_paths(preset=None if args.impair else args.preset, both=args.impair, seed=args.seed)
+    except (ValueError, OSError, KeyError) as exc:
+        raise shell.UsageError(str(exc).splitlines()[0] if str(exc) else repr(exc)) from None
+
+
 def run(argv=None) -> int:
     args = parse_args(argv)
+    check_inputs(args)
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     out = Path(args.out) / stamp
     n = 1

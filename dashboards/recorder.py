@@ -349,6 +349,17 @@ def _log_scene(rec, scene: dict) -> None:
             log.warning("scene: bad line %r: %s", ln, e)
 
 
+def _positive(text: str) -> float:
+    import argparse
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (v > 0 and math.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}")
+    return v
+
+
 def _declared_t0(payload: bytes) -> float | None:
     """``data.t0`` of an event (the master's ``config`` declares the run's time zero), else None."""
     try:
@@ -382,7 +393,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--connect", action="append", default=None, metavar="EP",
                    help="zenoh endpoint to connect to (a router, or publishers that listen)")
     p.add_argument("--zenoh-config", default=None, help="a zenoh JSON5 config file (e.g. for a zenohd router)")
-    p.add_argument("--duration", type=float, default=None, help="stop after S seconds (default: until SIGINT/SIGTERM)")
+    p.add_argument("--duration", type=_positive, default=None, help="stop after S seconds (default: until SIGINT/SIGTERM)")
     p.add_argument("--t0", type=float, default=None, help="time.monotonic() of time zero (default: first sample)")
     p.add_argument("--counts", default=None, help="also write the in/out counts as JSON to this file")
     p.add_argument("--no-blueprint", action="store_true", help="do not send the default blueprint")

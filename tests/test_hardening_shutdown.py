@@ -105,29 +105,15 @@ CASES = [
     ["dashboards", "experiment", "nosuch"],
     ["dashboards", "experiment", "table2", "--particles", "-5"],
     ["dashboards", "demo", "--duration", "nan", "--out", "{tmp}/runs"],
+    ["dashboards", "demo", "--scenario", "{tmp}/bad.toml", "--no-record", "--out", "{tmp}/runs"],
+    ["dashboards", "demo", "--impair", "delay -5ms", "--no-record", "--out", "{tmp}/runs"],
+    ["dashboards", "record", "--out", "{tmp}/x.rrd", "--duration", "-1"],
+    ["dashboards", "nosuchcommand"],
 ]
-
-#: Found by this test, in files this change does not own (dashboards/demo.py, recorder.py,
-#: __main__.py); strict xfail so the test turns red when they are fixed and can move up.
-KNOWN_DEFECTS = [
-    pytest.param(["dashboards", "demo", "--scenario", "{tmp}/bad.toml", "--no-record", "--out", "{tmp}/runs"],
-                 marks=pytest.mark.xfail(strict=True, reason="demo starts the processes first; exits 1 when the slave exits 2")),
-    pytest.param(["dashboards", "record", "--out", "{tmp}/x.rrd", "--duration", "-1"],
-                 marks=pytest.mark.xfail(strict=True, reason="record accepts a negative --duration (exits 0 at once)")),
-    pytest.param(["dashboards", "nosuchcommand"],
-                 marks=pytest.mark.xfail(strict=True, reason="exit 2 but the message plus the whole command list, not one line")),
-]
-
 
 def test_every_cli_rejects_bad_arguments_and_files_with_one_line_exit_2(bad_files):
     failures = run_cases(CASES, bad_files)
     assert not failures, "\n".join(map(str, failures))
-
-
-@pytest.mark.parametrize("argv", KNOWN_DEFECTS)
-def test_known_cli_defects(argv, bad_files):
-    failures = run_cases([argv], bad_files)
-    assert not failures, failures
 
 
 def run_cases(cases, bad_files):
