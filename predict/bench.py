@@ -13,6 +13,11 @@ import numpy as np
 from . import make
 
 
+#: the master's contact parameters (master.core.DEFAULT_MODEL_PARAMS; copied: predict imports nothing of the repo)
+MASTER_CONTACT = {"side": (float("nan"), 0, 0), "f_max": 10.0, "k_min": 100.0, "k_max": 600.0, "q_c": 1e-6,
+                  "q_b": 1.0, "lag": 0.0}
+
+
 def _median_us(fn, reps):
     ts = np.empty(reps)
     for i in range(reps):
@@ -121,10 +126,12 @@ def run(reps=2000, quick=False):
     for kind, model, dim, u, extra in (("pf", "motion", 4, None, {}), ("kf", "motion", 4, None, {}),
                                        ("ekf", "motion", 4, None, {}), ("hold", "motion", 4, None, {}),
                                        ("pf", "contact", 3, np.array([0.3, 0.0, 0.05]), {}),
+                                       ("pf", "contact", 3, np.array([0.3, 0.0, 0.05]), MASTER_CONTACT),
                                        ("pf", "force", 3, None, {"side": (-1, 0, 0)}),
                                        ("kf", "force", 3, None, {}), ("ekf", "force", 3, None, {"side": (-1, 0, 0)}),
                                        ("hold", "force", 3, None, {})):
         p = make(kind, model=model, dim=dim, seed=0, **extra)
         us = _median_us(filter_pair(p, 100, 1000.0, reps, dim=dim, u=u), reps)
-        print(f"{kind + ' ' + model + ' dim=' + str(dim):44s} {us:10.1f}")
+        label = kind + ' ' + model + ' dim=' + str(dim) + (' (master params)' if extra is MASTER_CONTACT else '')
+        print(f"{label:44s} {us:10.1f}")
     return rows

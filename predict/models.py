@@ -424,8 +424,9 @@ class ContactModel(Model):
         return self._ueff
 
     def _uvec(self, u):
-        u = self._u(u)
-        if type(u) is not np.ndarray or u.dtype != np.float64 or u.ndim != 1:
+        if u is None:
+            self._u(u)
+        if type(u) is not np.ndarray or u.dtype is not _F64 or u.ndim != 1:
             u = np.asarray(u, dtype=float).reshape(-1)
         return u
 
@@ -533,6 +534,7 @@ class ContactModel(Model):
 
 _NOAXES = np.empty(0, dtype=np.intp)
 _EMPTY = np.empty(0)
+_F64 = np.dtype(np.float64)
 
 MODELS = {"motion": MotionModel, "force": ForceModel, "contact": ContactModel}
 
