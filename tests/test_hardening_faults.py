@@ -65,12 +65,14 @@ def restarts(tmp_path_factory):
 
     def slave_restart():
         tmp = tmp_path_factory.mktemp("restart_slave")
-        n, s, m, ports = system(tmp, master_duration=8.0)
+        n, s, m, ports = system(tmp, master_duration=120.0)
         m.wait_for("paired with peer session", 30)
         time.sleep(1.5)
         s.kill()
         s2 = slave(tmp, ports["slave"], name="slave2")
-        assert m.wait(40) == 0, m.text()[-3000:]
+        s2.wait_for("paired with peer session", 60)    # start-up takes 2-7 s on the loaded machine
+        time.sleep(1.5)
+        assert m.stop(signal.SIGINT) == 0, m.text()[-3000:]
         assert s2.stop(signal.SIGINT) == 0 and n.stop(signal.SIGINT) == 0
         res["slave"] = {"master": m.summary(), "slave2": s2.summary(), "master_log": m.text()}
 
