@@ -44,6 +44,7 @@ class OfflineConfig:
     keep_series: bool = False               # return the full logs (figures)
     slave_predictors: tuple[str, ...] | None = None    # subsets to run (default all)
     master_predictors: tuple[str, ...] | None = None
+    command_blend: float = 0.02             # slave command smoothing (slave/command.py)
 
 
 def _params(cfg: OfflineConfig) -> dict:
@@ -64,6 +65,7 @@ def build_cores(cfg: OfflineConfig):
     slave = SlaveCore(SlaveConfig(scene=sc.scene, predictor=cfg.slave_predictor, particles=cfg.particles,
                                   seed=cfg.seed, motion_period=1.0 / sc.motion_rate,
                                   force_noise=force_noise, predictors=cfg.slave_predictors,
+                                  command_blend=cfg.command_blend,
                                   **_params(cfg)))
     return sc, master, slave
 

@@ -31,6 +31,25 @@ def address(text: str) -> tuple[str, int]:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def listen_address(text: str) -> tuple[str, int]:
+    """argparse type for a HOST:PORT to bind; port 0 = an ephemeral port (logged)."""
+    from netem.proxy import parse_addr
+    try:
+        return parse_addr(text, "HOST:PORT", allow_zero=True)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def nonnegative_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (v >= 0 and v != float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a finite number ≥ 0, got {text!r}")
+    return v
+
+
 def particles_arg(text: str):
     if text == "kld":
         return "kld"

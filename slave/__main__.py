@@ -38,9 +38,12 @@ def scene_event(world) -> dict:
 def parse_args(argv):
     p = argparse.ArgumentParser(prog="python -m slave", description=__doc__, epilog=EXAMPLES,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--listen", type=shell.address, required=True, metavar="HOST:PORT",
+    p.add_argument("--listen", type=shell.listen_address, required=True, metavar="HOST:PORT",
                    help="UDP address to receive motion on (the proxy's --upstream)")
     shell.add_common_args(p, "pf", ["pf", "kf", "ekf", "hold"])
+    p.add_argument("--command-blend", type=shell.nonnegative_float, default=0.02, metavar="S",
+                   help="spread each new sample's jump of the prediction over S seconds before it "
+                        "reaches the arm (default 0.02 = one motion period; 0 = off)")
     p.add_argument("--hold-timeout", type=shell.positive_float, default=0.2, metavar="S",
                    help="safe-stop after this long without motion (default 0.2 s)")
     return p.parse_args(argv)
@@ -62,7 +65,7 @@ def run(argv=None) -> int:
     clock = shell.make_clock(args.clock_offset)
     core = SlaveCore(SlaveConfig(scene=sc.scene, predictor=args.predictor, particles=args.particles,
                                  seed=args.seed, motion_period=1.0 / sc.motion_rate,
-                                 hold_timeout=args.hold_timeout,
+                                 hold_timeout=args.hold_timeout, command_blend=args.command_blend,
                                  force_noise=None if args.no_noise else sc.noise["force"].make()))
     core.bank.warm_up()
     sock = socket.socket(socket.AF_INET6 if ":" in args.listen[0] else socket.AF_INET, socket.SOCK_DGRAM)

@@ -29,6 +29,7 @@ import numpy as np
 from dashboards.evaluation import StreamEvaluator
 from dashboards.live import duration_stats as _stats
 from predict.bank import PredictorBank, component_seed, standard_specs, with_predictor as _with
+from slave.command import CommandBlender
 from slave.world import World
 
 MOTION_GROUPS = {"position": slice(0, 3), "roll": slice(3, 4), "x": slice(0, 1)}
@@ -52,6 +53,7 @@ class SlaveConfig:
     force_noise: object | None = None  # a predict.models noise law with .sample(rng, size), or None
     model_params: dict = field(default_factory=lambda: dict(DEFAULT_MODEL_PARAMS))
     predictors: tuple[str, ...] | None = None   # subset of pf, kf, ekf, hold (default all)
+    command_blend: float = 0.02       # s over which a new sample's jump of the estimate is spread (slave/command.py)
 
 
 class SlaveCore:
@@ -60,6 +62,7 @@ class SlaveCore:
     def __init__(self, cfg: SlaveConfig):
         self.cfg = cfg
         self.world = World(scene=cfg.scene, dt=cfg.dt, seed=cfg.seed)
+        self.blender = CommandBlender(cfg.command_blend)
         self.bank = PredictorBank(standard_specs("motion", only=_with(cfg.predictors, cfg.predictor)), dim=4, particles=cfg.particles,
                                   seed=cfg.seed, model_params=cfg.model_params)
         if cfg.predictor not in self.bank.names:
@@ -170,11 +173,12 @@ class SlaveCore:
         if not np.all(np.isfinite(target)):
             self.nonfinite_predictions += 1
             return self._hold_tip()
-        return target
+        return self.blender(now, target, last)
 
     def _hold_tip(self):
         if self._frozen_target is None:
             self._frozen_target = np.array(self.world.state.tip, dtype=float)
+        self.blender.hold(self._frozen_target)
         return self._frozen_target
 
     # -- results ------------------------------------------------------------
