@@ -38,9 +38,20 @@ class _Log:
         self.v[self.n] = value
         self.n += 1
 
-    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+    def append_parts(self, t: float, parts, width: int) -> None:
+        """One row made of ``parts`` (each ``width`` wide), without concatenating them first."""
+        if self.n == len(self.t):
+            self.t = np.resize(self.t, 2 * self.n)
+            self.v = np.resize(self.v, (2 * self.n, self.v.shape[1]))
+        self.t[self.n] = t
+        row = self.v[self.n]
+        for k, part in enumerate(parts):
+            row[k * width:(k + 1) * width] = part
+        self.n += 1
+
+    def arrays(self, cols: slice = slice(None)) -> tuple[np.ndarray, np.ndarray]:
         order = np.argsort(self.t[: self.n], kind="stable")
-        return self.t[: self.n][order], self.v[: self.n][order]
+        return self.t[: self.n][order], self.v[: self.n, cols][order]
 
 
 def _interp_rows(t_query: np.ndarray, t: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -59,29 +70,35 @@ class StreamEvaluator:
     dim: int
     groups: dict[str, slice] = field(default_factory=dict)
     truth: _Log = field(init=False)
-    full: dict[str, _Log] = field(init=False)
-    one_step: dict[str, _Log] = field(init=False)
+    full: _Log = field(init=False)
+    one_step: _Log = field(init=False)
 
     def __post_init__(self):
         self.truth = _Log(self.dim)
-        self.full = {n: _Log(self.dim) for n in self.names}
-        self.one_step = {n: _Log(self.dim) for n in self.names}
+        self.full = _Log(self.dim * len(self.names))        # all predictors side by side, one row a tick
+        self.one_step = _Log(self.dim * len(self.names))
         if not self.groups:
             self.groups = {"all": slice(0, self.dim)}
 
     def add_truth(self, t: float, value) -> None:
         self.truth.append(t, value)
 
-    def add_prediction(self, name: str, t: float, value) -> None:
-        self.full[name].append(t, value)
+    def add_predictions(self, t: float, estimates: dict) -> None:
+        """Every predictor's full-delay estimate made at tick ``t`` (a dict name -> value)."""
+        self.full.append_parts(t, (estimates[n] for n in self.names), self.dim)
 
-    def add_one_step(self, name: str, t_target: float, value) -> None:
-        self.one_step[name].append(t_target, value)
+    def add_one_steps(self, t_target: float, estimates: dict) -> None:
+        """Every predictor's one-step estimate for the next sample time ``t_target``."""
+        self.one_step.append_parts(t_target, (estimates[n] for n in self.names), self.dim)
 
-    def _score(self, log: _Log, t_true, v_true, window) -> dict | None:
+    def _cols(self, name: str) -> slice:
+        k = self.names.index(name)
+        return slice(k * self.dim, (k + 1) * self.dim)
+
+    def _score(self, log: _Log, cols: slice, t_true, v_true, window) -> dict | None:
         if log.n < 2 or len(t_true) == 0:
             return None
-        t_pred, v_pred = log.arrays()
+        t_pred, v_pred = log.arrays(cols)
         inside = (t_true >= t_pred[0]) & (t_true <= t_pred[-1])
         if window is not None:
             inside &= (t_true >= window[0]) & (t_true <= window[1])
@@ -105,10 +122,11 @@ class StreamEvaluator:
         result = {}
         for name in self.names:
             entry = {}
-            for mode, log, w in (("full", self.full[name], None),
-                                 ("one_step", self.one_step[name], None),
-                                 ("window", self.full[name], win)):
-                s = self._score(log, t_true, v_true, w)
+            cols = self._cols(name)
+            for mode, log, w in (("full", self.full, None),
+                                 ("one_step", self.one_step, None),
+                                 ("window", self.full, win)):
+                s = self._score(log, cols, t_true, v_true, w)
                 entry[mode] = _flatten(s, next(iter(self.groups)))
             result[name] = entry
         return result
@@ -117,8 +135,8 @@ class StreamEvaluator:
         """All logs as arrays (for reports and figures)."""
         out = {"truth": self.truth.arrays()}
         for n in self.names:
-            out[f"full/{n}"] = self.full[n].arrays()
-            out[f"one_step/{n}"] = self.one_step[n].arrays()
+            out[f"full/{n}"] = self.full.arrays(self._cols(n))
+            out[f"one_step/{n}"] = self.one_step.arrays(self._cols(n))
         return out
 
 

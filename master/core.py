@@ -23,6 +23,7 @@ clamps the rest to its limits (7.9 N peak, 1.75 N continuous) and counts it
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -63,14 +64,16 @@ class PositionHistory:
 
     def at(self, t: float) -> np.ndarray:
         """Linear interpolation at ``t``, clamped to the oldest/newest entry."""
-        ts = self.t[: self.n]
-        i = int(np.searchsorted(ts, t))
+        n = self.n
+        ts = self.t
+        if t >= ts[n - 1]:
+            return self.v[n - 1].copy()
+        i = int(ts[:n].searchsorted(t))
         if i <= 0:
             return self.v[0].copy()
-        if i >= self.n:
-            return self.v[self.n - 1].copy()
-        w = (t - ts[i - 1]) / (ts[i] - ts[i - 1])
-        return (1 - w) * self.v[i - 1] + w * self.v[i]
+        t0, t1 = ts[i - 1], ts[i]
+        w = (t - t0) / (t1 - t0)
+        return self.v[i - 1] + w * (self.v[i] - self.v[i - 1])
 
 
 @dataclass
@@ -81,6 +84,8 @@ class MasterConfig:
     dt: float = 1e-3
     motion_period: float = 0.02
     force_period: float = 1e-3        # the slave's sample period (paper one-step horizon)
+    one_step_every: int = 5           # score the paper's one-step mode on every 5th force sample
+                                      # (200 per second: plenty for its statistics, 1/5 the cost)
     stale_after: float = 0.05         # s without force -> start fading
     fade_time: float = 0.05           # s to fade to zero
     plausible_force: float = 1000.0   # N: beyond this a sample is garbage, not a force
@@ -106,6 +111,7 @@ class MasterCore:
         self.evaluator = StreamEvaluator(self.bank.names, dim=3, groups=FORCE_GROUPS)
         self.noise_rng = np.random.default_rng(component_seed(cfg.seed, "master.motion_noise"))
         self.history = PositionHistory()
+        self._accepted = 0
         self.next_motion = t0
         self.motion_seq = 0
         self.last_arrival: float | None = None
@@ -148,9 +154,10 @@ class MasterCore:
         accepted = self.bank.observe(sample_time, values, u=self.history.at(sample_time))
         if accepted:
             self.last_arrival = arrival if self.last_arrival is None else max(self.last_arrival, arrival)
-            step = sample_time + self.cfg.force_period
-            for name, est in self.bank.predict_all(step, u=self.history.at(step)).items():
-                self.evaluator.add_one_step(name, step, est)
+            self._accepted += 1
+            if self._accepted % self.cfg.one_step_every == 0:
+                step = sample_time + self.cfg.force_period
+                self.evaluator.add_one_steps(step, self.bank.predict_all(step, u=self.history.at(step)))
         return accepted
 
     def reset_session(self) -> None:
@@ -182,12 +189,11 @@ class MasterCore:
         if self.bank.last_sample_time is not None:
             preds = self.bank.predict_all(now, u=self.pose[:3])
             self.last_predictions = preds
-            for name, est in preds.items():
-                self.evaluator.add_prediction(name, now, est)
+            self.evaluator.add_predictions(now, preds)
             force = preds[self.cfg.predictor] * self._fade(now)
         device_force = self.map.to_device_force(force)
         self.rendered = np.asarray(self.device.render(device_force, self.cfg.dt), dtype=float)
-        mag = float(np.linalg.norm(self.rendered))
+        mag = math.hypot(*self.rendered)
         self.max_rendered = max(self.max_rendered, mag)
         if self.last_arrival is not None and now - self.last_arrival > self.cfg.stale_after + self.cfg.fade_time:
             self.stale_rendered_max = max(self.stale_rendered_max, mag)

@@ -22,6 +22,7 @@ Measured for docs/safety.md: ``safe_stop_latency_s`` (last arrival -> safe stop)
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -112,8 +113,7 @@ class SlaveCore:
         if accepted:
             self.last_arrival = arrival if self.last_arrival is None else max(self.last_arrival, arrival)
             step = sample_time + self.cfg.motion_period
-            for name, est in self.bank.predict_all(step).items():
-                self.evaluator.add_one_step(name, step, est)
+            self.evaluator.add_one_steps(step, self.bank.predict_all(step))
         return accepted
 
     def reset_session(self) -> None:
@@ -129,15 +129,15 @@ class SlaveCore:
         self.state = self.world.step(target)
         self.targets_clamped += bool(self.state.target_clamped)
         tip = np.asarray(self.state.tip, dtype=float)
-        self.max_excursion = max(self.max_excursion, float(np.linalg.norm(tip[:3] - self.home[:3])))
+        self.max_excursion = max(self.max_excursion, math.dist(tip[:3], self.home[:3]))
         if self._settling and self._prev_tip is not None:
-            if np.linalg.norm(tip[:3] - self._prev_tip[:3]) / self.cfg.dt < 1e-3:
+            if math.dist(tip[:3], self._prev_tip[:3]) / self.cfg.dt < 1e-3:
                 self._settling = False
                 self.stop_settle.append(now - self._stopped_at)
         self._prev_tip = tip
         f_true = np.asarray(self.state.force, dtype=float)
         self.contact_ticks += bool(self.state.in_contact)
-        self.max_force = max(self.max_force, float(np.linalg.norm(f_true)))
+        self.max_force = max(self.max_force, math.hypot(*f_true))
         f_sent = f_true
         if self.cfg.force_noise is not None:
             f_sent = f_true + self.cfg.force_noise.sample(self.noise_rng, 3)
@@ -167,8 +167,7 @@ class SlaveCore:
             self.held_ticks += 1
         preds = self.bank.predict_all(horizon)
         self.last_predictions = preds
-        for name, est in preds.items():
-            self.evaluator.add_prediction(name, now, est)
+        self.evaluator.add_predictions(now, preds)
         target = preds[self.cfg.predictor]
         if not np.all(np.isfinite(target)):
             self.nonfinite_predictions += 1
