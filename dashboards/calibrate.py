@@ -27,15 +27,16 @@ import numpy as np
 BASE = {"side": (float("nan"), 0, 0), "f_max": 10.0, "k_min": 100.0}
 #: The search space.
 GRID = {"k_max": (600.0, 2000.0), "q_c": (1e-6, 1e-5), "q_b": (1.0, 10.0), "lag": (0.0, 0.02)}
-#: Signal-only force models (pf, ekf, kf on `force`): process-noise intensity q (N^2/s^3).
-FORCE_Q = (10.0, 100.0, 1e3, 1e4)
+#: Signal-only force models (pf, ekf, kf on `force`): (process-noise intensity q in N^2/s^3, velocity
+#: correlation time tau_v in s; None = constant velocity).
+FORCE_Q = ((10.0, None), (1e5, 0.005), (1e5, 0.01), (3e5, 0.005), (1e6, 0.003))
 #: Slave motion models (pf, kf on `motion`): white-acceleration intensity q (m^2/s^3), first seed only.
 MOTION_Q = (0.03, 0.1, 0.3, 1.0)
 
 
 def _force_job(args):
-    d, kind, q = args
-    return replay(d, kind, "force", {"side": (-1, 0, 0), "q": q})
+    d, kind, (q, tau_v) = args
+    return replay(d, kind, "force", {"side": (-1, 0, 0), "q": q, "tau_v": tau_v})
 
 
 def _motion_job(args):
@@ -129,8 +130,8 @@ def main(argv=None) -> int:
     print("chosen:", json.dumps(dict(BASE, **best)))
     print("signal-only force models, 3-D RMSE (N), mean over seeds:")
     for q, row in zip(FORCE_Q, fres):
-        print(f"  q={q:g}: pf {row[0]:.3f}  ekf {row[1]:.3f}  kf {row[2]:.3f}")
-    print("  chosen force q:", FORCE_Q[int(np.argmin(fres.mean(axis=1)))])
+        print(f"  q={q[0]:g} tau_v={q[1]}: pf {row[0]:.3f}  ekf {row[1]:.3f}  kf {row[2]:.3f}")
+    print("  chosen force (q, tau_v) by the PF's RMSE:", FORCE_Q[int(np.argmin(fres[:, 0]))])
     print(f"motion (seed {a.seeds[0]}), 3-D RMSE (mm):")
     for q, m in zip(MOTION_Q, mres):
         print(f"  q={q:g}: " + "  ".join(f"{k} {v * 1e3:.3f}" for k, v in m.items()))

@@ -39,7 +39,7 @@ FORCE_GROUPS = {"all": slice(0, 3), "x": slice(0, 1)}
 
 #: Model parameters of the master's force predictors (calibrated on seeds ≥ 100 of the
 #: offline lee2010 run, never on the evaluation seeds; docs/calibration.md).
-DEFAULT_MODEL_PARAMS = {"force": {"side": (-1, 0, 0), "q": 10.0},
+DEFAULT_MODEL_PARAMS = {"force": {"side": (-1, 0, 0), "q": 1e6, "tau_v": 0.003},
                         "contact": {"side": (float("nan"), 0, 0), "f_max": 10.0, "k_min": 100.0,
                                     "k_max": 600.0, "q_c": 1e-6, "q_b": 1.0, "lag": 0.0}}
 

@@ -63,7 +63,8 @@ def hinge_d(s, sgn, hg, eps):
 # ----------------------------------------------------------------- constant velocity (+ hinge output)
 @njit(cache=True)
 def cv_sample(X, dt, L, Z, jumps):
-    """In place: p += v dt + L00 z0 + jump, v += L10 z0 + L11 z1 (closed form for any dt).
+    """In place: p += g v + L00 z0 + jump, v = e v + L10 z0 + L11 z1 (closed form for any dt);
+    L = [L00, L10, L11, g, e] (constant velocity: g = dt, e = 1).
 
     Z: >= 2*N*A standard normals; jumps: N*A Levy increments of p, or empty.
     """
@@ -74,10 +75,10 @@ def cv_sample(X, dt, L, Z, jumps):
             j = i * A + a
             z0 = Z[2 * j]
             v = X[i, a, 1]
-            X[i, a, 0] += dt * v + L[0] * z0
+            X[i, a, 0] += L[3] * v + L[0] * z0
             if has_j:
                 X[i, a, 0] += jumps[j]
-            X[i, a, 1] = v + L[1] * z0 + L[2] * Z[2 * j + 1]
+            X[i, a, 1] = L[4] * v + L[1] * z0 + L[2] * Z[2 * j + 1]
 
 
 @njit(cache=True)
@@ -107,6 +108,7 @@ def cv_output_d(S, sgn, hg, eps, out):
 
 @njit(cache=True)
 def cv_predict(X, w, tau, lmean, sgn, hg, eps, out):
+    """tau: the mean transition's gain g(tau) on v (tau itself for constant velocity)."""
     N, A, _ = X.shape
     for a in range(A):
         acc = 0.0
@@ -116,21 +118,22 @@ def cv_predict(X, w, tau, lmean, sgn, hg, eps, out):
 
 
 @njit(cache=True)
-def ekf2_step(x, P, dt, y, q, lvar, lmean, obs_var, obs_mean, sgn, hg, eps):
-    """EKF for CV state (p, v) per axis with output hinge(p): analytic F, Q(dt), H."""
+def ekf2_step(x, P, g, e, q00, q01, q11, y, lmean, obs_var, obs_mean, sgn, hg, eps, lo):
+    """EKF for state (p, v) per axis with output hinge(p): F = [[1, g], [0, e]], Q = [[q00, q01], [q01, q11]]
+    (constant velocity: g = dt, e = 1), H = hinge'(p); then the projection p >= lo[a] (-inf: none)."""
     A = x.shape[0]
     for a in range(A):
-        p = x[a, 0] + dt * x[a, 1] + lmean
-        v = x[a, 1]
-        p00 = P[a, 0, 0] + 2 * dt * P[a, 0, 1] + dt * dt * P[a, 1, 1] + q * dt ** 3 / 3 + lvar
-        p01 = P[a, 0, 1] + dt * P[a, 1, 1] + q * dt * dt / 2
-        p11 = P[a, 1, 1] + q * dt
+        p = x[a, 0] + g * x[a, 1] + lmean
+        v = e * x[a, 1]
+        p00 = P[a, 0, 0] + 2 * g * P[a, 0, 1] + g * g * P[a, 1, 1] + q00
+        p01 = e * P[a, 0, 1] + g * e * P[a, 1, 1] + q01
+        p11 = e * e * P[a, 1, 1] + q11
         h0 = hinge_d(p, sgn[a], hg[a], eps)
         S = h0 * h0 * p00 + obs_var
         k0 = p00 * h0 / S
         k1 = p01 * h0 / S
         r = y[a] - hinge(p, sgn[a], hg[a], eps) - obs_mean
-        x[a, 0] = p + k0 * r
+        x[a, 0] = max(p + k0 * r, lo[a])
         x[a, 1] = v + k1 * r
         P[a, 0, 0] = p00 - k0 * k0 * S
         P[a, 0, 1] = P[a, 1, 0] = p01 - k0 * k1 * S

@@ -19,6 +19,8 @@ class ExtendedKalmanFilter(Predictor):
     def __init__(self, model: Model, seed=0, **_ignored):
         if not hasattr(model, "jac_h") or not hasattr(model, "prior"):
             raise ValueError(f"model {model.name!r} has no Jacobians/prior (discrete state?); use 'pf'")
+        if hasattr(model, "for_ekf"):          # force: the smoothed hinge + state floor (docs/predict.md)
+            model = model.for_ekf()
         self.model = model
         super().__init__(model.dim)
 
@@ -49,6 +51,8 @@ class ExtendedKalmanFilter(Predictor):
         S = np.einsum("ai,ai->a", H, PH) + m.obs_var
         K = PH / S[:, None]
         x = x + K * (y - m.output(x, u) - m.obs_mean)[:, None]
+        if hasattr(m, "project"):
+            x = m.project(x)
         P = P - K[:, :, None] * K[:, None, :] * S[:, None, None]
         self.x, self.P = x, 0.5 * (P + np.swapaxes(P, -1, -2))
         self.updates += 1

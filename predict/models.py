@@ -171,11 +171,15 @@ class MotionModel(Model):
     state_names = ("position", "velocity")
 
     def __init__(self, dim=1, q=1.0, sigma=5e-4, obs_noise=None, state_noise=None, step=0.02,
-                 v0=0.1, bin_size=(1e-3, 1e-2)):
+                 v0=0.1, bin_size=(1e-3, 1e-2), tau_v=None):
         super().__init__(dim, _noise(obs_noise, sigma))
         if not (q > 0 and step > 0 and v0 > 0):
             raise ValueError(f"q, step and v0 must be > 0 (got q={q}, step={step}, v0={v0})")
+        if tau_v is not None and not tau_v > 0:
+            raise ValueError(f"tau_v (velocity correlation time, s) must be > 0 or None, got {tau_v}")
         self.q, self.step, self.v0 = float(q), float(step), float(v0)
+        self.tau_v = None if tau_v is None or math.isinf(tau_v) else float(tau_v)
+        self._lo = np.full(self.dim, -np.inf)          # EKF state floor (ForceModel.for_ekf sets it)
         self.state_noise = state_noise
         self.bin_size = np.asarray(bin_size, dtype=float)
         self._cache_dt = None
@@ -184,24 +188,41 @@ class MotionModel(Model):
         self._hg = np.zeros(self.dim)
         self.eps = 1.0
 
+    def _gain(self, dt):
+        """(g, e): mean transition p' = p + g v, v' = e v over dt (CV: g = dt, e = 1; with a velocity
+        correlation time T = tau_v, an integrated Ornstein-Uhlenbeck velocity: e = exp(-dt/T), g = T (1 - e))."""
+        if self.tau_v is None:
+            return dt, 1.0
+        return -self.tau_v * math.expm1(-dt / self.tau_v), math.exp(-dt / self.tau_v)
+
     def _mats(self, dt):
-        """(F, Q, L): transition, process covariance, Cholesky factor, cached for repeated dt."""
+        """(F, Q, L, lev): transition, process covariance, [Cholesky factor l00, l10, l11, g, e], Levy code,
+        cached for repeated dt."""
         c = self._cache_dt
         if c is None or abs(dt - c) > 1e-12 * dt:     # jittery float gaps (t[k] - t[k-1]) still hit
-            F = np.array([[1.0, dt], [0.0, 1.0]])
             q = self.q
-            Q = q * np.array([[dt ** 3 / 3, dt ** 2 / 2], [dt ** 2 / 2, dt]])
-            # Cholesky of the CV block in closed form (Q is singular at dt = 0).
-            l00 = math.sqrt(q * dt ** 3 / 3) if dt > 0 else 0.0
-            l10 = (q * dt ** 2 / 2) / l00 if l00 > 0 else 0.0
-            l11 = math.sqrt(max(q * dt - l10 * l10, 0.0))
+            g, e = self._gain(dt)
+            F = np.array([[1.0, g], [0.0, e]])
+            T = self.tau_v
+            if T is None or dt / T < 1e-4:            # CV (or OU with dt << T: the same to 1e-4)
+                Q = q * np.array([[dt ** 3 / 3, dt ** 2 / 2], [dt ** 2 / 2, dt]])
+            else:                                     # integrated OU velocity, white acceleration intensity q
+                e1, e2 = -math.expm1(-dt / T), -math.expm1(-2 * dt / T)
+                q11 = q * T * e2 / 2
+                q01 = q * T * T * (e1 - e2 / 2)
+                q00 = q * T * T * (dt - 2 * T * e1 + T * e2 / 2)
+                Q = np.array([[q00, q01], [q01, q11]])
+            # Cholesky of the 2x2 block in closed form (Q is singular at dt = 0).
+            l00 = math.sqrt(max(Q[0, 0], 0.0))
+            l10 = Q[0, 1] / l00 if l00 > 0 else 0.0
+            l11 = math.sqrt(max(Q[1, 1] - l10 * l10, 0.0))
             if self.state_noise is not None:
                 Q = Q.copy()
                 Q[0, 0] += (dt / self.step) * self.state_noise.var
                 lev = self.state_noise.code(dt / self.step)
             else:
                 lev = np.array([-1.0, 0, 0, 0, 0])
-            self._cache_dt, self._cache = dt, (F, Q, np.array([l00, l10, l11]), lev)
+            self._cache_dt, self._cache = dt, (F, Q, np.array([l00, l10, l11, g, e]), lev)
         return self._cache
 
     def _levy_mean(self, dt):
@@ -274,21 +295,28 @@ class MotionModel(Model):
                             thr, norm, buf, idx)
 
     def fused_predict(self, X, w, tau, u, out):
-        K.cv_predict(X, w, tau, 0.0 if self.state_noise is None else self._levy_mean(tau), self._sgn, self._hg,
+        K.cv_predict(X, w, self._gain(tau)[0], 0.0 if self.state_noise is None else self._levy_mean(tau), self._sgn, self._hg,
                      self.eps, out)
 
     def ekf_step(self, x, P, dt, y, u):
-        lvar = 0.0 if self.state_noise is None else (dt / self.step) * self.state_noise.var
-        K.ekf2_step(x, P, dt, y, self.q, lvar, self._levy_mean(dt), self.obs_var, self.obs_mean,
-                    self._sgn, self._hg, self.eps)
+        F, Q = self._mats(dt)[:2]
+        K.ekf2_step(x, P, F[0, 1], F[1, 1], Q[0, 0], Q[0, 1], Q[1, 1], y, self._levy_mean(dt), self.obs_var,
+                    self.obs_mean, self._sgn, self._hg, self.eps, self._lo)
 
     def ekf_predict(self, x, tau, u, out):
-        K.ekf2_predict(x, tau, 0.0 if self.state_noise is None else self._levy_mean(tau), self._sgn, self._hg,
-                       self.eps, out)
+        K.ekf2_predict(x, self._gain(tau)[0], 0.0 if self.state_noise is None else self._levy_mean(tau), self._sgn,
+                       self._hg, self.eps, out)
+
+    def project(self, x):
+        """EKF state constraint (projection of the mean): latent force >= the floor on hinge axes."""
+        np.maximum(x[..., 0], self._lo, out=x[..., 0])
+        return x
 
     def mean(self, X, dt, u=None):
+        g, e = self._gain(dt)
         out = X.copy()
-        out[..., 0] += dt * X[..., 1] + self._levy_mean(dt)
+        out[..., 0] += g * X[..., 1] + self._levy_mean(dt)
+        out[..., 1] *= e
         return out
 
     def jac_f(self, x, dt, u=None):
@@ -313,24 +341,42 @@ class ForceModel(MotionModel):
     state_names = ("latent_force", "latent_rate")
 
     def __init__(self, dim=1, q=1e4, sigma=0.5, obs_noise=None, state_noise=None, step=1e-3,
-                 v0=10.0, side=1, eps=0.05, bin_size=(0.05, 1.0)):
+                 v0=10.0, side=1, eps=0.05, bin_size=(0.05, 1.0), tau_v=None, ekf_eps=None, ekf_floor=2.0):
         super().__init__(dim, q=q, sigma=sigma, obs_noise=obs_noise, state_noise=state_noise,
-                         step=step, v0=v0, bin_size=bin_size)
+                         step=step, v0=v0, bin_size=bin_size, tau_v=tau_v)
         side = np.broadcast_to(np.asarray(side, dtype=float), (self.dim,)).copy()
         if not np.all(np.isin(side, (-1.0, 0.0, 1.0))):
             raise ValueError(f"force model side must be -1, 0 or +1 per axis, got {side}")
         if not eps > 0:
             raise ValueError(f"eps must be > 0, got {eps}")
+        if ekf_eps is not None and not ekf_eps > 0:
+            raise ValueError(f"ekf_eps must be > 0 or None, got {ekf_eps}")
+        if not ekf_floor >= 0:
+            raise ValueError(f"ekf_floor must be >= 0 (inf: no floor), got {ekf_floor}")
         self.side, self.eps = side, float(eps)
         self._hg = (side != 0).astype(float)
         self._sgn = np.where(side != 0, side, 1.0)
+        self._kw = dict(dim=dim, q=q, obs_noise=self.obs_noise, state_noise=state_noise, step=step, v0=v0,
+                        side=side, bin_size=bin_size, tau_v=tau_v)
+        # the EKF's output: the hinge smoothed to about the noise scale, and a floor on the latent force
+        self.ekf_eps = float(ekf_eps) if ekf_eps is not None else max(self.eps, math.sqrt(self.obs_var))
+        self.ekf_floor = float(ekf_floor)
+
+    def for_ekf(self) -> "ForceModel":
+        """The model an EKF runs on: the same dynamics and noise, the hinge width ekf_eps (default: the noise
+        sd; slope logistic(s/ekf_eps)) and the projection s >= -ekf_floor*ekf_eps on one-sided axes, so the
+        output's slope stays >= logistic(-ekf_floor) (0.12 at the default 2) and the filter cannot lock up
+        out of contact.  It is still linearised: the hinge bends within a few ekf_eps of the onset."""
+        m = ForceModel(eps=self.ekf_eps, ekf_eps=self.ekf_eps, ekf_floor=self.ekf_floor, **self._kw)
+        m._lo = np.where(self._hg > 0, -self.ekf_floor * self.ekf_eps, -np.inf)
+        return m
 
     def _signal_init(self, y):
         return self._sgn * (np.asarray(y, dtype=float) - self.obs_mean)
 
     def linear_surrogate(self):
         return MotionModel(self.dim, q=self.q, obs_noise=self.obs_noise, state_noise=self.state_noise,
-                           step=self.step, v0=self.v0, bin_size=self.bin_size)
+                           step=self.step, v0=self.v0, bin_size=self.bin_size, tau_v=self.tau_v)
 
 
 # --------------------------------------------------------------------------- input-aware contact

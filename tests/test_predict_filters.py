@@ -175,8 +175,29 @@ def test_pf_beats_ekf_on_skewed_gamma_noise():
         y = f + noise.sample(np.random.default_rng(100 + seed), t.size)
         e = {k: predict.metrics.window(t, _run(predict.make(k, model="force", obs_noise=noise, seed=seed),
                                                t, y, 20)[:, None], f[:, None], 0.3)["rmse"] for k in ("pf", "ekf")}
-        wins.append(e["pf"] < 0.5 * e["ekf"])
-    assert all(wins)
+        wins.append((e["pf"], e["ekf"]))
+    # Against the fair EKF (smoothed hinge + state floor, no lock-up) the margin is small: mean PF RMSE
+    # 0.40 vs EKF 0.45 N on these seeds (the PF uses the Gamma likelihood, the EKF only its moments).
+    pf, ekf = np.mean(wins, axis=0)
+    assert pf < ekf, wins
+
+
+def test_force_ekf_recovers_after_release():
+    """Press, 1 s out of contact, press again: the force EKF must not lock up on the inactive side."""
+    rng = np.random.default_rng(7)
+    t = np.arange(0, 2.0, 1e-3)
+    f = np.where((t < 0.3) | ((t > 1.5) & (t < 1.9)), -3.0, 0.0)
+    y = f + GammaNoise(2.0, 1 / 3).sample(rng, t.size)
+    for params in ({}, {"q": 1e6, "tau_v": 0.003}):
+        p = predict.make("ekf", model="force", side=-1, seed=0, **params)
+        out = _run(p, t, y, 0)
+        press = (t > 1.6) & (t < 1.9)
+        assert abs(np.mean(out[press]) + 3.0) < 0.5, (params, np.mean(out[press]))
+        assert abs(np.mean(out[(t > 0.5) & (t < 1.4)])) < 0.3
+    # the unprotected linearisation (sharp hinge, no floor) does lock up: that is what the floor prevents
+    p = predict.make("ekf", model="force", side=-1, seed=0, ekf_eps=0.05, ekf_floor=float("inf"))
+    out = _run(p, t, y, 0)
+    assert abs(np.mean(out[(t > 1.6) & (t < 1.9)])) < 0.5
 
 
 def test_metrics_errors_and_window():

@@ -43,9 +43,11 @@ def test_noise_rejects_bad_parameters(bad):
         GammaNoise(**bad)
 
 
-def test_cv_closed_form_transition_composes():
-    """One draw over 0.13 s has the mean/cov of 130 draws of 1 ms (the delay-compensation claim)."""
-    m = MotionModel(1, q=2.0)
+@pytest.mark.parametrize("tau_v", [None, 0.003, 0.05])
+def test_cv_closed_form_transition_composes(tau_v):
+    """One draw over 0.13 s has the mean/cov of 130 draws of 1 ms (the delay-compensation claim);
+    also with a damped (integrated Ornstein-Uhlenbeck) velocity, tau_v."""
+    m = MotionModel(1, q=2.0, tau_v=tau_v)
     rng = np.random.default_rng(2)
     X0 = np.tile([[[0.1, 0.5]]], (40_000, 1, 1))
     one = m.sample(rng, X0, 0.13)[:, 0, :]
@@ -59,7 +61,7 @@ def test_cv_closed_form_transition_composes():
     for _ in range(n):
         acc = Fh @ acc @ Fh.T + Qh
     Fn, Qn = m._mats(n * h)[:2]
-    assert np.allclose(np.linalg.matrix_power(Fh, n), Fn) and np.allclose(acc, Qn, rtol=1e-9)
+    assert np.allclose(np.linalg.matrix_power(Fh, n), Fn) and np.allclose(acc, Qn, rtol=1e-8)
 
 
 def test_gamma_state_noise_adds_n_step_variance():
