@@ -105,3 +105,87 @@ class SampleClock:
         if self.last_remote is None or msg.sample_time_ns > self.last_remote:
             self.last_remote, self.last_local = msg.sample_time_ns, t
         return t / 1e9
+
+
+class RemoteStream:
+    """The receive side both process shells share, for the one stream each predicts.
+
+    Per tick, ``poll`` drains the link and returns the stream's samples as
+    ``(sample time on our clock, message)``: it filters the stream's kind,
+    notices a restarted peer (``on_restart`` resets the predictors), drops and
+    counts samples that arrive before the link has a clock-offset estimate
+    (their time stamps cannot be put on our clock yet), keeps converted sample
+    times increasing, tracks the delays, and publishes the received values.
+    ``summary`` adds the receive-side figures to the process summary.
+    """
+
+    def __init__(self, kind, name: str, log, on_restart, on_new_peer=None, peer: str = "peer"):
+        self.kind, self.name, self.log, self.peer = kind, name, log, peer
+        self.on_restart, self.on_new_peer = on_restart, on_new_peer
+        self.delays = DelayTracker()
+        self.clock = SampleClock()
+        self.resync = Resync()
+        self.received = 0
+        self.unsynced = 0
+
+    def poll(self, link, now: float, tel) -> list:
+        out = []
+        for msg in link.receive():
+            if msg.kind != self.kind:
+                continue
+            self.received += 1
+            old = self.resync.session
+            if self.resync.sample(link, msg, now):
+                self.log.info("%s session changed (%x -> %x): predictors reset; resync %.1f ms",
+                              self.peer, old, msg.session, self.resync.events[-1]["resync_s"] * 1e3)
+                self.on_restart()
+            if old != msg.session and self.on_new_peer is not None:
+                self.on_new_peer()
+            if not link.synced:
+                self.unsynced += 1
+                continue
+            t_s = self.clock.local(link, msg)
+            delay = now - t_s
+            self.delays.add(delay)
+            if delay > 1.0 and self.delays.n < 50:
+                self.log.warning("%s sample %d is %.0f ms old (offset estimate %.1f ms, rtt %.1f ms)",
+                                 self.name, msg.seq, delay * 1e3, link.offset_ns / 1e6, link.rtt_ns / 1e6)
+            tel.put("link/delay_ms", now, delay * 1e3)
+            tel.put(f"{self.name}/received", t_s, msg.values)
+            if msg.truth is not None:
+                tel.put(f"{self.name}/true", t_s, msg.truth)
+            out.append((t_s, msg))
+        return out
+
+    def summary(self, link, bank, sent: int) -> dict:
+        return {"samples": {"sent": sent, **link_summary(link, bank, self.received), "unsynced": self.unsynced},
+                "link": {"rejected": dict(link.rejected), **link.stats()},
+                "delay_ms": self.delays.summary(),
+                "resync": self.resync.summary()}
+
+
+def put_diagnostics(tel, t: float, link, bank, predictor: str) -> None:
+    """The slow-changing link and PF figures (the shells call it every 20 ticks)."""
+    tel.put("link/rtt_ms", t, link.rtt_ns / 1e6)
+    tel.put("link/offset_ms", t, link.offset_ns / 1e6)
+    if predictor.startswith("pf"):
+        d = bank.diagnostics(predictor)
+        tel.put("pf/ess", t, d.get("ess", float("nan")))
+        tel.put("pf/n", t, d.get("n_particles", float("nan")))
+
+
+def finish(summary: dict, *, pacer, stop, stream: RemoteStream, link, bank, sent: int, sock, rcvbuf,
+           tel, args, scenario: str) -> dict:
+    """Complete a process summary, publish it, close telemetry and socket, write --summary-json."""
+    summary.update(run_loop_summary(pacer, stop))
+    summary.update(stream.summary(link, bank, sent))
+    summary["socket"] = {"rcvbuf": rcvbuf, "local": list(sock.getsockname()[:2])}
+    summary["seed"] = args.seed
+    summary["scenario"] = scenario
+    tel.event("summary", summary)
+    summary["telemetry"] = tel.stats()
+    tel.close()
+    sock.close()
+    from dashboards.shell import write_json
+    write_json(args.summary_json, summary)
+    return summary

@@ -7,7 +7,6 @@ import logging
 import socket
 import sys
 
-import numpy as np
 
 from dashboards import shell
 from netem.pacing import Pacer, try_realtime
@@ -32,7 +31,7 @@ def parse_args(argv):
 def run(argv=None) -> int:
     args = parse_args(argv)
     shell.setup_logging(args.log_level, "master")
-    from dashboards.live import Resync, SampleClock, delay_tracker, link_summary, run_loop_summary
+    from dashboards.live import RemoteStream, finish, put_diagnostics
     from master.core import MasterConfig, MasterCore
     from master.scenario import load_scenario
     from netem.link import Kind, Link, enlarge_rcvbuf
@@ -73,12 +72,8 @@ def run(argv=None) -> int:
                          "t0": core.t0})
     stop = shell.StopFlag()
     pacer = Pacer(1.0 / core.cfg.dt, clock=clock)
-    delays = delay_tracker()
-    sample_clock = SampleClock()
-    received = 0
+    stream = RemoteStream(Kind.FORCE, "force", log, peer="slave", on_restart=core.reset_session)
     sent = 0
-    resync = Resync()
-    unsynced = 0
     end_ns = int((t0 + duration) * 1e9)
     for _ in range(3):          # announce the session (the slave accepts a restarted master at once)
         link.hello()
@@ -87,25 +82,8 @@ def run(argv=None) -> int:
             tick_ns = pacer.wait()
             now_ns = clock()
             now = now_ns / 1e9
-            for msg in link.receive():
-                if msg.kind != Kind.FORCE:
-                    continue
-                received += 1
-                old = resync.session
-                if resync.sample(link, msg, now):
-                    log.info("slave session changed (%x -> %x): predictors reset; resync %.1f ms",
-                             old, msg.session, resync.events[-1]["resync_s"] * 1e3)
-                    core.reset_session()
-                if not link.synced:           # no clock-offset estimate yet: its time stamp
-                    unsynced += 1             # cannot be put on our clock (a 3.7 s offset would
-                    continue                  # make it look 3.7 s old): drop, count
-                t_s = sample_clock.local(link, msg)
-                delays.add(now - t_s)
+            for t_s, msg in stream.poll(link, now, tel):
                 core.on_force(t_s, now, msg.values, msg.truth)
-                tel.put("force/received", t_s, msg.values)
-                tel.put("link/delay_ms", now, (now - t_s) * 1e3)
-                if msg.truth is not None:
-                    tel.put("force/true", t_s, msg.truth)
             motion, rendered = core.tick(now)
             t = now
             if motion is not None:
@@ -119,33 +97,16 @@ def run(argv=None) -> int:
                 tel.put(f"force/pred/{name}", t, est)
             tel.put("loop/period_error_us", t, (now_ns - tick_ns) / 1e3)
             if pacer.k % 20 == 0:
-                tel.put("link/rtt_ms", t, link.rtt_ns / 1e6 if link.rtt_ns is not None else np.nan)
-                tel.put("link/offset_ms", t, link.offset_ns / 1e6 if link.offset_ns is not None else np.nan)
-                if args.predictor.startswith("pf"):
-                    d = core.bank.diagnostics(args.predictor)
-                    tel.put("pf/ess", t, d.get("ess", np.nan))
-                    tel.put("pf/n", t, d.get("n_particles", np.nan))
+                put_diagnostics(tel, t, link, core.bank, args.predictor)
     finally:
         link.bye()
         summary = core.summary()
-        summary.update(run_loop_summary(pacer, stop))
-        summary["samples"] = {"sent": sent, **link_summary(link, core.bank, received)}
-        summary["link"] = {"rejected": dict(link.rejected), **link.stats()}
-        summary["delay_ms"] = delays.summary()
-        summary["resync"] = resync.summary()
-        summary["samples"]["unsynced"] = unsynced
-        summary["socket"] = {"rcvbuf": rcvbuf, "local": list(sock.getsockname()[:2])}
         summary["device"] = {**core.device.counters, "peak_force_n": core.device.peak_force,
                              "continuous_force_n": core.device.continuous_force,
                              "max_rendered_n": core.max_rendered}
-        summary["seed"] = args.seed
         summary["duration_s"] = duration
-        summary["scenario"] = sc.name
-        tel.event("summary", summary)
-        summary["telemetry"] = tel.stats()
-        tel.close()
-        sock.close()
-        shell.write_json(args.summary_json, summary)
+        summary = finish(summary, pacer=pacer, stop=stop, stream=stream, link=link, bank=core.bank, sent=sent,
+                         sock=sock, rcvbuf=rcvbuf, tel=tel, args=args, scenario=sc.name)
         log.info("stopped (%s); %d motion samples sent, %d force received",
                  stop.signal or "duration reached", sent, summary["samples"]["received"])
     return 0

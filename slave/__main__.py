@@ -6,7 +6,6 @@ import logging
 import socket
 import sys
 
-import numpy as np
 
 from dashboards import shell
 from netem.pacing import Pacer, try_realtime
@@ -52,7 +51,7 @@ def parse_args(argv):
 def run(argv=None) -> int:
     args = parse_args(argv)
     shell.setup_logging(args.log_level, "slave")
-    from dashboards.live import Resync, SampleClock, delay_tracker, link_summary, run_loop_summary
+    from dashboards.live import RemoteStream, finish, put_diagnostics
     from master.scenario import load_scenario
     from netem.link import Kind, Link, enlarge_rcvbuf
     from slave.core import SlaveConfig, SlaveCore
@@ -87,45 +86,21 @@ def run(argv=None) -> int:
                          "predictor": args.predictor, "particles": args.particles})
     stop = shell.StopFlag()
     pacer = Pacer(1.0 / core.cfg.dt, clock=clock)
-    delays = delay_tracker()
-    sample_clock = SampleClock()
-    received = 0
+
+    def announce():                  # a new or restarted master accepts our session at once
+        for _ in range(3):
+            link.hello()
+
+    stream = RemoteStream(Kind.MOTION, "motion", log, peer="master", on_restart=core.reset_session, on_new_peer=announce)
     sent = 0
-    resync = Resync()
-    unsynced = 0
     end_ns = None if args.duration is None else pacer.start_ns + int(args.duration * 1e9)
     try:
         while not stop.stop and (end_ns is None or clock() < end_ns):
             tick_ns = pacer.wait()
             now_ns = clock()
             now = now_ns / 1e9
-            for msg in link.receive():
-                if msg.kind != Kind.MOTION:
-                    continue
-                received += 1
-                old = resync.session
-                if resync.sample(link, msg, now):
-                    log.info("master session changed (%x -> %x): predictors reset; resync %.1f ms",
-                             old, msg.session, resync.events[-1]["resync_s"] * 1e3)
-                    core.reset_session()
-                    for _ in range(3):       # the master accepts the new session at once
-                        link.hello()
-                elif old is None:
-                    for _ in range(3):
-                        link.hello()
-                if not link.synced:           # no clock-offset estimate yet: its time stamp
-                    unsynced += 1             # cannot be put on our clock (a 3.7 s offset would
-                    continue                  # make it look 3.7 s old): drop, count
-                t_s = sample_clock.local(link, msg)
-                delays.add(now - t_s)
-                if now - t_s > 1.0 and delays.n < 50:
-                    log.warning("motion sample %d is %.0f ms old (offset estimate %.1f ms, rtt %.1f ms)",
-                                msg.seq, (now - t_s) * 1e3, link.offset_ns / 1e6, link.rtt_ns / 1e6)
-                tel.put("link/delay_ms", now, (now - t_s) * 1e3)
+            for t_s, msg in stream.poll(link, now, tel):
                 core.on_motion(t_s, now, msg.values, msg.truth)
-                tel.put("motion/received", t_s, msg.values)
-                if msg.truth is not None:
-                    tel.put("motion/true", t_s, msg.truth)
             f_sent, f_true, st = core.tick(now)
             if link.peer is not None:
                 link.send(Kind.FORCE, f_sent, sample_time_ns=now_ns, truth=f_true)
@@ -141,30 +116,12 @@ def run(argv=None) -> int:
                 tel.put(f"motion/pred/{name}", t, est)
             tel.put("loop/period_error_us", t, (now_ns - tick_ns) / 1e3)
             if pacer.k % 20 == 0:
-                tel.put("link/rtt_ms", t, link.rtt_ns / 1e6 if link.rtt_ns is not None else np.nan)
-                tel.put("link/offset_ms", t, link.offset_ns / 1e6 if link.offset_ns is not None else np.nan)
-                d = core.bank.diagnostics(args.predictor) if args.predictor == "pf" else {}
-                if d:
-                    tel.put("pf/ess", t, d.get("ess", np.nan))
-                    tel.put("pf/n", t, d.get("n_particles", np.nan))
+                put_diagnostics(tel, t, link, core.bank, args.predictor)
     finally:
         if link.peer is not None:
             link.bye()
-        summary = core.summary()
-        summary.update(run_loop_summary(pacer, stop))
-        summary["samples"] = {"sent": sent, **link_summary(link, core.bank, received)}
-        summary["link"] = {"rejected": dict(link.rejected), **link.stats()}
-        summary["delay_ms"] = delays.summary()
-        summary["resync"] = resync.summary()
-        summary["samples"]["unsynced"] = unsynced
-        summary["socket"] = {"rcvbuf": rcvbuf, "local": list(sock.getsockname()[:2])}
-        summary["seed"] = args.seed
-        summary["scenario"] = sc.name
-        tel.event("summary", summary)
-        summary["telemetry"] = tel.stats()
-        tel.close()
-        sock.close()
-        shell.write_json(args.summary_json, summary)
+        summary = finish(core.summary(), pacer=pacer, stop=stop, stream=stream, link=link, bank=core.bank,
+                         sent=sent, sock=sock, rcvbuf=rcvbuf, tel=tel, args=args, scenario=sc.name)
         log.info("stopped (%s); %d force samples sent, %d motion received",
                  stop.signal or "duration reached", sent, summary["samples"]["received"])
     return 0

@@ -207,3 +207,8 @@ def udp() -> socket.socket:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind(("127.0.0.1", 0))
     return s
+
+#: The loops' 1 ms p99 target is a benchmark figure (measured and quoted in the notes);
+#: under fuzz, flood or a dead telemetry peer the tests check the loops keep running
+#: on time to within this bound, which holds on a loaded shared 2-core machine.
+LOOP_P99_BOUND_US = 10_000

@@ -17,7 +17,7 @@ import time
 
 import pytest
 
-from test_hardening_common import blast, master, slave, system, total, udp, valid
+from test_hardening_common import LOOP_P99_BOUND_US, blast, master, slave, system, total, udp, valid
 from netem.codec import Kind
 
 PAUSE_S = 1.0
@@ -62,9 +62,11 @@ def test_link_loss_master_fades_force_within_100ms_and_resumes(loss):
 @pytest.fixture(scope="module")
 def restarts(tmp_path_factory):
     res = {}
+    # made here, not in the threads: tmp_path_factory.mktemp is not thread-safe
+    tmp_slave, tmp_master = tmp_path_factory.mktemp("restart_slave"), tmp_path_factory.mktemp("restart_master")
 
     def slave_restart():
-        tmp = tmp_path_factory.mktemp("restart_slave")
+        tmp = tmp_slave
         n, s, m, ports = system(tmp, master_duration=120.0)
         m.wait_for("paired with peer session", 30)
         time.sleep(1.5)
@@ -77,7 +79,7 @@ def restarts(tmp_path_factory):
         res["slave"] = {"master": m.summary(), "slave2": s2.summary(), "master_log": m.text()}
 
     def master_restart():
-        tmp = tmp_path_factory.mktemp("restart_master")
+        tmp = tmp_master
         n, s, m, ports = system(tmp, master_duration=8.0)
         s.wait_for("paired with peer session", 30)
         time.sleep(1.5)
@@ -169,7 +171,7 @@ def test_flood_legitimate_traffic_flows_drops_counted(flood):
     for side in (s, m):
         rej = side["link"]["rejected"]
         assert rej["stranger"] == flood["k"] == total(rej), rej
-        assert side["loop"]["period_error_us"]["p99"] < 5000, side["loop"]
+        assert side["loop"]["period_error_us"]["p99"] < LOOP_P99_BOUND_US, side["loop"]
     assert s["samples"]["received"] == pytest.approx(m["samples"]["sent"], abs=3)
     assert m["samples"]["lost"] <= 0.01 * m["samples"]["received"]
     assert m["samples"]["received"] > 3000

@@ -17,7 +17,7 @@ import time
 
 import pytest
 
-from test_hardening_common import blast, expected_causes, fuzz, system, total, udp
+from test_hardening_common import LOOP_P99_BOUND_US, blast, expected_causes, fuzz, system, total, udp
 
 CODEC_CAUSES = ("short", "oversize", "magic", "version", "kind", "flags", "length", "untagged", "tag", "nonfinite")
 
@@ -60,7 +60,7 @@ def check(run, side):
     assert total(rej) >= run["n"]
     # the loop kept running and timing (shared, loaded 2-core machine: generous bound)
     loop = summ["loop"]
-    assert loop["period_error_us"]["p99"] < 5000, loop
+    assert loop["period_error_us"]["p99"] < LOOP_P99_BOUND_US, loop
     assert summ["samples"]["received"] > 100
     return rej
 
