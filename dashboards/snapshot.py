@@ -19,6 +19,7 @@ import argparse
 import os
 import shutil
 import socket
+import signal
 import subprocess
 import sys
 import time
@@ -81,12 +82,16 @@ def snapshot(rrd: str | Path, out: str | Path, size: str = "1280x900", timeout: 
     cmd = [exe, str(rrd), "--headless", "--bind", "127.0.0.1", "--port", str(free_port()),
            "--window-size", size, "--screenshot-to", str(out)]
     try:
-        proc = subprocess.run(cmd, env=env, stdin=subprocess.DEVNULL, capture_output=True,
-                              text=True, timeout=timeout)
+        proc = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, start_new_session=True)
+        try:
+            proc.stdout_text, proc.stderr_text = proc.communicate(timeout=timeout)
+        finally:
+            _stop_group(proc)
     except subprocess.TimeoutExpired as e:
         raise SnapshotError(f"the viewer did not finish within {timeout:.0f} s: {' '.join(cmd)}") from e
     if proc.returncode != 0 or not out.is_file() or out.stat().st_size == 0:
-        tail = (proc.stderr or proc.stdout or "").strip().splitlines()[-8:]
+        tail = (proc.stderr_text or proc.stdout_text or "").strip().splitlines()[-8:]
         raise SnapshotError(f"rerun exited with {proc.returncode} and no picture at {out}:\n  "
                             + "\n  ".join(tail))
     return out
@@ -98,8 +103,10 @@ def _snapshot_client(exe: str, env: dict, rrd: Path, out: Path, size: str, timeo
     deadline = time.monotonic() + timeout
     port = free_port()
     cmd = [exe, "--headless", "--bind", "127.0.0.1", "--port", str(port), "--window-size", size]
-    proc = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    # its own process group: `rerun` may be a launcher whose child is the viewer, and
+    # terminating only the launcher left headless viewers running (~300 MB each)
+    proc = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         client, last = None, None
         while time.monotonic() < deadline:
@@ -126,15 +133,32 @@ def _snapshot_client(exe: str, env: dict, rrd: Path, out: Path, size: str, timeo
         time.sleep(0.3)            # let a frame or two lay out the plots
         client.save_screenshot(str(out))
     finally:
-        proc.terminate()
-        try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
+        _stop_group(proc)
     if not out.is_file() or out.stat().st_size == 0:
         raise SnapshotError(f"the viewer reported success but wrote no picture at {out}")
     return out
+
+
+def _stop_group(proc: subprocess.Popen, grace: float = 5.0) -> None:
+    """SIGTERM the viewer's whole process group; SIGKILL whatever is left after ``grace``."""
+    try:
+        os.killpg(proc.pid, signal.SIGTERM)
+    except ProcessLookupError:
+        return
+    deadline = time.monotonic() + grace
+    while time.monotonic() < deadline:
+        proc.poll()                          # reap the launcher so it does not count as alive
+        try:
+            os.killpg(proc.pid, 0)           # anyone left in the group?
+        except ProcessLookupError:
+            break
+        time.sleep(0.05)
+    else:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    proc.wait(grace)
 
 
 def main(argv: list[str] | None = None) -> int:
