@@ -87,6 +87,9 @@ def parse_args(argv):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-record", action="store_true", help="skip the Zenoh recorder and the .rrd")
     p.add_argument("--snapshot", action="store_true", help="also render session.png from the recording")
+    p.add_argument("--no-realtime", dest="realtime", action="store_false",
+                   help="do not ask for SCHED_FIFO (by default proxy, slave and master ask for it and say "
+                        "in their logs when it is not permitted; it cuts loop p99 from ~1 ms to tens of µs)")
     return p.parse_args(argv)
 
 
@@ -118,7 +121,7 @@ def run(argv=None) -> int:
     py = sys.executable
     slave_port, proxy_port = free_port(), free_port()
     common = ["--seed", str(args.seed), "--particles", str(args.particles), "--scenario", args.scenario,
-              "--run", run_id]
+              "--run", run_id, *(["--realtime"] if args.realtime else [])]
     procs: list[Proc] = []
     print(f"telepredict demo → {out}", flush=True)
     try:
@@ -135,7 +138,7 @@ def run(argv=None) -> int:
         proxy = Proc("netem", [py, "-m", "dashboards", "proxy", "--listen", f"127.0.0.1:{proxy_port}",
                                "--upstream", f"127.0.0.1:{slave_port}", *impair, "--seed", str(args.seed),
                                "--record", str(out / "netem.csv"), "--run", run_id,
-                               "--summary-json", str(out / "netem.json"),
+                               "--summary-json", str(out / "netem.json"), *(["--realtime"] if args.realtime else []),
                                *([] if not args.no_record else ["--no-telemetry"])], out, env)
         procs.append(proxy)
         slave.ready("listening on")
