@@ -107,7 +107,45 @@ def table2(args) -> dict:
         row["pf_n_final"] = mean_ci([r["master"].get("pf", {}).get("n_particles") for r in rs])
         rows.append(row)
     return {"experiment": "table2", "seeds": args.seeds, "particles": counts, "wall_time_s": wall,
-            "runs": len(configs), "jobs": args.jobs, "rows": rows, "paper": PAPER_TABLE2}
+            "runs": len(configs), "jobs": args.jobs, "rows": rows, "paper": PAPER_TABLE2,
+            "paired": _paired_changes(results, counts)}
+
+
+#: (label, side, predictor, mode, group) of the errors whose change with N is tested.
+PAIRED = (("motion x one-step", "slave", "pf", "one_step", "x"),
+          ("force x one-step", "master", "pf", "one_step", "x"),
+          ("motion 3-D full", "slave", "pf", "full", None),
+          ("force 3-D full", "master", "pf", "full", None),
+          ("force 3-D full, contact PF", "master", "pf_contact", "full", None))
+
+
+def _paired_changes(results: list[dict], counts: list) -> dict:
+    """Relative change of each error from the first particle count to the others, paired by seed.
+
+    Every particle count runs the same seeds (same operator, noise and delays), so the
+    per-seed difference removes the seed-to-seed spread that hides a 5 % effect in the
+    unpaired intervals; its Student-t 95 % CI says whether the change is resolved.
+    """
+    base_n = counts[0]
+    by = {(r["particles"], r["seed"]): r for r in results}
+    seeds = sorted({r["seed"] for r in results})
+    out = {}
+    for label, side, name, mode, group in PAIRED:
+        rows = []
+        for n in counts[1:]:
+            rel = []
+            for s in seeds:
+                a, b = by.get((base_n, s)), by.get((n, s))
+                ea = a and _err(a, side, name, mode, group)
+                eb = b and _err(b, side, name, mode, group)
+                if ea and eb is not None:
+                    rel.append((eb - ea) / ea * 100)
+            ci = mean_ci(rel)
+            ci["particles"] = n
+            ci["resolved"] = ci["ci"] is not None and abs(ci["mean"]) > ci["ci"]
+            rows.append(ci)
+        out[label] = rows
+    return {"base": base_n, "changes_percent": out}
 
 
 def _scale(v, k):
@@ -143,7 +181,7 @@ def table2_report(res: dict, out: Path) -> str:
         lines.append(f"| {r['particles']} | {_ci(r['motion_3d_full_mm'])} | {_ci(r['hold_motion_3d_full_mm'])} "
                      f"| {_ci(r['force_3d_full_mN'])} | {_ci(r['force_contact_full_mN'])} "
                      f"| {_ci(r['hold_force_3d_full_mN'])} |")
-    lines += ["", "![error vs particles](table2.png)", "", _table2_verdict(res)]
+    lines += ["", "![error vs particles](table2.png)", "", _table2_verdict(res), "", _paired_table(res)]
     _table2_figure(res, out / "table2.png")
     return "\n".join(lines) + "\n"
 
@@ -164,6 +202,21 @@ def _table2_verdict(res: dict) -> str:
                    f"{change:+.1f} % (paper: motion −5.1 %, force −6.6 %); the 95 % intervals "
                    f"{'overlap, so the difference is not resolved with these seeds' if overlap else 'do not overlap'}.")
     return "\n".join(out)
+
+
+def _paired_table(res: dict) -> str:
+    pr = res.get("paired")
+    if not pr or not pr["changes_percent"]:
+        return ""
+    counts = [r["particles"] for r in next(iter(pr["changes_percent"].values()))]
+    lines = [f"## Change from {pr['base']} particles, paired by seed (%, mean ± 95 % CI; * = resolved)", "",
+             "| error | " + " | ".join(str(n) for n in counts) + " |", "|---|" + "---|" * len(counts)]
+    for label, rows in pr["changes_percent"].items():
+        cells = [("–" if r["mean"] is None else f"{r['mean']:+.1f} ± {r['ci'] or 0:.1f}{' *' if r['resolved'] else ''}")
+                 for r in rows]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    lines += ["", "The paper: motion −5.1 %, force −6.6 % from 100 to 500 particles."]
+    return "\n".join(lines)
 
 
 def _table2_figure(res: dict, path: Path) -> None:
