@@ -187,20 +187,19 @@ def table2_report(res: dict, out: Path) -> str:
 
 
 def _table2_verdict(res: dict) -> str:
-    ints = [r for r in res["rows"] if isinstance(r["particles"], int)]
-    if len(ints) < 2:
-        return ""
-    first, last = ints[0], ints[-1]
+    """What reproduces: the paper's 100 → 500 change against ours, judged on the paired CIs."""
+    pr = (res.get("paired") or {}).get("changes_percent") or {}
     out = ["## What reproduces", ""]
-    for key, label in (("motion_x_one_step_mm", "motion (x, one-step)"), ("force_x_one_step_mN", "force (x, one-step)")):
-        a, b = first[key], last[key]
-        if a["mean"] is None or b["mean"] is None:
+    for label, paper in (("motion x one-step", -5.1), ("force x one-step", -6.6)):
+        rows = [r for r in pr.get(label, []) if r["particles"] == 500]
+        if not rows or rows[0]["mean"] is None:
             continue
-        change = (b["mean"] - a["mean"]) / a["mean"] * 100
-        overlap = a["ci"] is not None and b["ci"] is not None and abs(b["mean"] - a["mean"]) < (a["ci"] + b["ci"])
-        out.append(f"- {label}: {first['particles']} → {last['particles']} particles changes the error by "
-                   f"{change:+.1f} % (paper: motion −5.1 %, force −6.6 %); the 95 % intervals "
-                   f"{'overlap, so the difference is not resolved with these seeds' if overlap else 'do not overlap'}.")
+        r = rows[0]
+        shape = ("falls, as in the paper" if r["resolved"] and r["mean"] < 0 else
+                 "rises, unlike the paper" if r["resolved"] else "does not change measurably")
+        out.append(f"- {label}: from {res['paired']['base']} to 500 particles the error {shape}: "
+                   f"{r['mean']:+.1f} ± {r['ci'] or 0:.1f} % paired by seed (paper {paper:+.1f} %).")
+    out.append("- Full-delay errors barely depend on N: there the delay, not the Monte-Carlo error, dominates.")
     return "\n".join(out)
 
 
@@ -283,7 +282,12 @@ def pf_vs_ekf_report(res: dict, out: Path) -> str:
         lines.append(f"| {name} | {_ci(_mul(r['window_mse'], k2))} | {_ci(_mul(r['window_rmse'], k))} "
                      f"| {_ci(_mul(r['window_mae'], k))} | {_ci(_mul(r['full_rmse'], k))} |")
     r = res["ekf_over_pf_window_mse"]
-    lines += ["", f"EKF / PF window MSE ratio: {_ci(r)} (paper ≈ 4.3).", "",
+    verdict = ("the PF beats the EKF" if r["ci"] is not None and r["mean"] - r["ci"] > 1 else
+               "the EKF beats the PF" if r["ci"] is not None and r["mean"] + r["ci"] < 1 else
+               "PF and EKF are not distinguishable")
+    lines += ["", f"EKF / PF window MSE ratio: {_ci(r)} (paper ≈ 4.3): on this stream {verdict} "
+              "(an EKF on a smoothed hinge, see docs/predict.md; the input-aware contact PF is the one "
+              "that gains).", "",
               "| motion predictor | run RMSE, full delay (mm) |", "|---|---|"]
     for name, m in res["motion_full_rmse_mm"].items():
         lines.append(f"| {name} | {_ci(m)} |")
