@@ -45,6 +45,7 @@ class OfflineConfig:
     slave_predictors: tuple[str, ...] | None = None    # subsets to run (default all)
     master_predictors: tuple[str, ...] | None = None
     command_blend: float = 0.02             # slave command smoothing (slave/command.py)
+    feedforward: str = "model"              # slave velocity feed-forward (slave/core.py)
 
 
 def _params(cfg: OfflineConfig) -> dict:
@@ -65,7 +66,7 @@ def build_cores(cfg: OfflineConfig):
     slave = SlaveCore(SlaveConfig(scene=sc.scene, predictor=cfg.slave_predictor, particles=cfg.particles,
                                   seed=cfg.seed, motion_period=1.0 / sc.motion_rate,
                                   force_noise=force_noise, predictors=cfg.slave_predictors,
-                                  command_blend=cfg.command_blend,
+                                  command_blend=cfg.command_blend, feedforward=cfg.feedforward,
                                   **_params(cfg)))
     return sc, master, slave
 

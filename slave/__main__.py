@@ -43,6 +43,10 @@ def parse_args(argv):
     p.add_argument("--command-blend", type=shell.nonnegative_float, default=0.02, metavar="S",
                    help="spread each new sample's jump of the prediction over S seconds before it "
                         "reaches the arm (default 0.02 = one motion period; 0 = off)")
+    p.add_argument("--feedforward", choices=["model", "command"], default="model",
+                   help="arm velocity feed-forward: the predictor's own slope (default; no velocity pulses "
+                        "when a new sample re-estimates the motion, so no force chatter at the wall) or the "
+                        "command's derivative (tracks free motion ~2 mm closer, rings in contact)")
     p.add_argument("--hold-timeout", type=shell.positive_float, default=0.2, metavar="S",
                    help="safe-stop after this long without motion (default 0.2 s)")
     return p.parse_args(argv)
@@ -65,6 +69,7 @@ def run(argv=None) -> int:
     core = SlaveCore(SlaveConfig(scene=sc.scene, predictor=args.predictor, particles=args.particles,
                                  seed=args.seed, motion_period=1.0 / sc.motion_rate,
                                  hold_timeout=args.hold_timeout, command_blend=args.command_blend,
+                                 feedforward=args.feedforward,
                                  force_noise=None if args.no_noise else sc.noise["force"].make()))
     core.bank.warm_up()
     sock = socket.socket(socket.AF_INET6 if ":" in args.listen[0] else socket.AF_INET, socket.SOCK_DGRAM)

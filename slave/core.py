@@ -33,6 +33,9 @@ from predict.bank import PredictorBank, component_seed, standard_specs, with_pre
 from slave.command import CommandBlender
 from slave.world import World
 
+#: Time step of the predictor-slope velocity feed-forward (s).
+VELOCITY_STEP = 0.005
+
 MOTION_GROUPS = {"position": slice(0, 3), "roll": slice(3, 4), "x": slice(0, 1)}
 
 #: Model parameters of the slave's motion predictors (calibrated on seeds ≥ 100 of the
@@ -55,6 +58,8 @@ class SlaveConfig:
     model_params: dict = field(default_factory=lambda: dict(DEFAULT_MODEL_PARAMS))
     predictors: tuple[str, ...] | None = None   # subset of pf, kf, ekf, hold (default all)
     command_blend: float = 0.02       # s over which a new sample's jump of the estimate is spread (slave/command.py)
+    feedforward: str = "model"        # arm velocity feed-forward: "model" (the predictor's slope) or
+                                      # "command" (the world differentiates the command)
 
 
 class SlaveCore:
@@ -62,6 +67,8 @@ class SlaveCore:
 
     def __init__(self, cfg: SlaveConfig):
         self.cfg = cfg
+        if cfg.feedforward not in ("model", "command"):
+            raise ValueError(f"feedforward must be 'model' or 'command', got {cfg.feedforward!r}")
         self.world = World(scene=cfg.scene, dt=cfg.dt, seed=cfg.seed)
         self.blender = CommandBlender(cfg.command_blend)
         self.bank = PredictorBank(standard_specs("motion", only=_with(cfg.predictors, cfg.predictor)), dim=4, particles=cfg.particles,
@@ -125,8 +132,9 @@ class SlaveCore:
     # -- the tick -----------------------------------------------------------
     def tick(self, now: float):
         """Advance one dt at slave time ``now``; returns (force_sent, force_true, world_state)."""
+        self._velocity = None
         target = self._target(now)
-        self.state = self.world.step(target)
+        self.state = self.world.step(target, target_velocity=self._velocity)
         self.targets_clamped += bool(self.state.target_clamped)
         tip = np.asarray(self.state.tip, dtype=float)
         self.max_excursion = max(self.max_excursion, math.dist(tip[:3], self.home[:3]))
@@ -172,9 +180,25 @@ class SlaveCore:
         if not np.all(np.isfinite(target)):
             self.nonfinite_predictions += 1
             return self._hold_tip()
+        if self.cfg.feedforward == "model":
+            self._velocity = self._model_velocity(horizon, target) if horizon == now else np.zeros(4)
         return self.blender(now, target, last)
 
+    def _model_velocity(self, t: float, at_t: np.ndarray) -> np.ndarray:
+        """The predictor's own velocity at ``t`` (its estimate's slope with the state it has now).
+
+        This is the impedance controller's velocity feed-forward. Differentiating the
+        command instead would turn every new sample's re-estimate (a step, even when
+        blended over 20 ms) into a velocity pulse that rings the arm against the wall.
+        """
+        h = VELOCITY_STEP
+        before = self.bank.predictors[self.cfg.predictor].predict(t - h)
+        v = (at_t - before) / h
+        return v if np.all(np.isfinite(v)) else np.zeros(4)
+
     def _hold_tip(self):
+        if self.cfg.feedforward == "model":
+            self._velocity = np.zeros(4)
         if self._frozen_target is None:
             self._frozen_target = np.array(self.world.state.tip, dtype=float)
         self.blender.hold(self._frozen_target)
