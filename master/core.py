@@ -32,6 +32,7 @@ from dashboards.evaluation import StreamEvaluator
 from dashboards.live import duration_stats as _stats
 from master.device import DeviceMap, HapticDevice
 from master.operator import Operator
+from predict.bank import finite as _finite
 from predict.bank import PredictorBank, component_seed, standard_specs, with_predictor as _with
 
 
@@ -143,10 +144,10 @@ class MasterCore:
     def on_force(self, sample_time: float, arrival: float, values, truth=None) -> bool:
         """One force sample (master-clock times). Non-finite values are rejected and counted."""
         values = np.array(values, dtype=float)    # writable copy: datagram views are read-only (and numba would compile anew)
-        if values.shape != (3,) or not np.all(np.isfinite(values)):
+        if values.shape != (3,) or not _finite(values):
             self.rejected_values += 1
             return False
-        if float(np.abs(values).max()) > self.cfg.plausible_force:
+        if max(map(abs, values.tolist())) > self.cfg.plausible_force:
             self.rejected_out_of_range += 1
             return False
         if truth is not None:

@@ -7,12 +7,18 @@ run's seed so adding a predictor does not change the others' random streams.
 """
 from __future__ import annotations
 
+import math
 import zlib
 from dataclasses import dataclass
 
 import numpy as np
 
 from . import make
+
+
+def finite(values: np.ndarray) -> bool:
+    """All entries finite; for the 3-4 values of a sample a Python loop beats numpy's reductions."""
+    return all(map(math.isfinite, values.tolist()))
 
 
 def component_seed(seed: int, name: str) -> int:

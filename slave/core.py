@@ -29,6 +29,7 @@ import numpy as np
 
 from dashboards.evaluation import StreamEvaluator
 from dashboards.live import duration_stats as _stats
+from predict.bank import finite as _finite
 from predict.bank import PredictorBank, component_seed, standard_specs, with_predictor as _with
 from slave.command import CommandBlender
 from slave.world import World
@@ -105,7 +106,7 @@ class SlaveCore:
     def on_motion(self, sample_time: float, arrival: float, values, truth=None) -> bool:
         """One motion sample (slave-clock times). Non-finite values are rejected and counted."""
         values = np.array(values, dtype=float)    # writable copy: datagram views are read-only (and numba would compile anew)
-        if values.shape != (4,) or not np.all(np.isfinite(values)):
+        if values.shape != (4,) or not _finite(values):
             self.rejected_values += 1
             return False
         r = self.cfg.plausible_range
@@ -177,7 +178,7 @@ class SlaveCore:
         self.last_predictions = preds
         self.evaluator.add_predictions(now, preds)
         target = preds[self.cfg.predictor]
-        if not np.all(np.isfinite(target)):
+        if not _finite(target):
             self.nonfinite_predictions += 1
             return self._hold_tip()
         if self.cfg.feedforward == "model":
@@ -194,7 +195,7 @@ class SlaveCore:
         h = VELOCITY_STEP
         before = self.bank.predictors[self.cfg.predictor].predict(t - h)
         v = (at_t - before) / h
-        return v if np.all(np.isfinite(v)) else np.zeros(4)
+        return v if _finite(v) else np.zeros(4)
 
     def _hold_tip(self):
         if self.cfg.feedforward == "model":
