@@ -171,7 +171,7 @@ class MotionModel(Model):
     state_names = ("position", "velocity")
 
     def __init__(self, dim=1, q=1.0, sigma=5e-4, obs_noise=None, state_noise=None, step=0.02,
-                 v0=0.1, bin_size=(1e-3, 1e-2), tau_v=None):
+                 v0=0.1, bin_size=(2e-3, 5e-2), tau_v=None):
         super().__init__(dim, _noise(obs_noise, sigma))
         if not (q > 0 and step > 0 and v0 > 0):
             raise ValueError(f"q, step and v0 must be > 0 (got q={q}, step={step}, v0={v0})")
@@ -341,7 +341,7 @@ class ForceModel(MotionModel):
     state_names = ("latent_force", "latent_rate")
 
     def __init__(self, dim=1, q=1e4, sigma=0.5, obs_noise=None, state_noise=None, step=1e-3,
-                 v0=10.0, side=1, eps=0.05, bin_size=(0.05, 1.0), tau_v=None, ekf_eps=None, ekf_floor=2.0):
+                 v0=10.0, side=1, eps=0.05, bin_size=(0.2, 200.0), tau_v=None, ekf_eps=None, ekf_floor=2.0):
         super().__init__(dim, q=q, sigma=sigma, obs_noise=obs_noise, state_noise=state_noise,
                          step=step, v0=v0, bin_size=bin_size, tau_v=tau_v)
         side = np.broadcast_to(np.asarray(side, dtype=float), (self.dim,)).copy()

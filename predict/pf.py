@@ -88,6 +88,7 @@ class ParticleFilter(Predictor):
         return hasattr(self.model, "fused_step") and (self.resampler_name == "systematic" or self.adaptive)
 
     def _update(self, dt, y, u):
+        self._last_dt = dt           # the sample spacing: KLD pushes its candidates this far
         if self._use_fast:
             n = self.X.shape[0]
             norm = n < self._NUMPY_NORM
@@ -170,13 +171,21 @@ class ParticleFilter(Predictor):
         m = min(max(2 * self.X.shape[0], 2 * nmin), nmax)
         while True:
             idx = iid(self.rng, self.w, m)
+            cand = np.stack([self.X[idx[:, a], a, :] for a in range(self.dim)], axis=1)
+            # Fox counts the bins of the candidates pushed through the motion model
+            # (x ~ p(x | x_prev)): counted before that, resampled duplicates of a few
+            # heavy particles occupy a few bins and the bound collapses to kld_min
+            moved = self.model.sample(self.rng, cand, getattr(self, "_last_dt", 1e-3), self._last_u)
             need, short = nmin, False
             for a in range(self.dim):
-                bins = np.floor(self.X[idx[:, a], a, :] / self.model.bin_size).astype(np.int64)
+                bins = np.floor(moved[:, a, :] / self.model.bin_size).astype(np.int64)
                 key = bins @ (np.array([1, 1_000_003, 998_244_353, 1_000_000_007], dtype=np.int64)[: bins.shape[1]])
                 first = np.zeros(m, dtype=np.int64)
                 first[np.unique(key, return_index=True)[1]] = 1
-                ok = np.flatnonzero(np.arange(1, m + 1) >= kld_bound(np.cumsum(first), eps, z))
+                n_seen = np.arange(1, m + 1)
+                # Fox's loop stops at the first n >= max(n_min, bound(k(n))): checking the bound
+                # alone stopped at n = 1 (one bin, bound 1) and pinned N at kld_min
+                ok = np.flatnonzero((n_seen >= kld_bound(np.cumsum(first), eps, z)) & (n_seen >= nmin))
                 if ok.size:
                     need = max(need, int(ok[0]) + 1)
                 else:
@@ -185,7 +194,7 @@ class ParticleFilter(Predictor):
                 break
             m = min(2 * m, nmax)
         need = min(m if short else need, nmax)
-        self.X = np.stack([self.X[idx[:need, a], a, :] for a in range(self.dim)], axis=1)
+        self.X = np.ascontiguousarray(cand[:need])
         self._set_uniform()
 
     def _predict(self, tau, u):

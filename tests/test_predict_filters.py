@@ -240,3 +240,18 @@ def test_contact_fused_kernel_equals_generic_path_3d():
     assert np.array_equal(a.X, b.X) and np.array_equal(a.w, b.w)
     # the fused prediction also predicts the friction term; the hinge axis is the same in both
     assert np.allclose(a.predict(1.6, u[-1])[0], b.predict(1.6, u[-1])[0], rtol=1e-12, atol=1e-12)
+
+
+def test_kld_count_follows_the_spread_of_the_propagated_candidates():
+    """Fox's bound on occupied bins: a widely spread model needs many particles, a tight one few.
+
+    (Counting bins before propagation, or stopping at the first candidate, pins N at kld_min.)"""
+    def final_n(q):
+        p = predict.make("pf", model="motion", particles="kld", kld_min=20, kld_max=4000, q=q, seed=3)
+        rng = np.random.default_rng(5)
+        for k in range(80):
+            p.observe(k * 0.02, 0.3 + rng.normal(0, 5e-4))
+        return p.diagnostics()["n_particles"]
+    tight, wide = final_n(1e-4), final_n(10.0)
+    assert 20 <= tight < wide
+    assert wide > 200
