@@ -30,7 +30,9 @@ def scene_event(world) -> dict:
         boxes.append({"name": o["name"], "center": [*o["center"], (z0 + z1) / 2],
                       "size": [*o["size"], z1 - z0], "color": OBJECT_COLOURS.get(o["kind"], [150, 150, 150])})
     arm = world.arm
-    return {**d, "boxes": boxes,
+    pts = [float(v) for v in world.points()]
+    lines = [{"name": "arm_home", "points": [pts[0:3], pts[3:6], pts[6:9]]}]    # base, elbow, tip at rest
+    return {**d, "boxes": boxes, "lines": lines,
             "workspace": {"r_min": arm.r_min, "r_max": arm.r_max, "z": d["table"]["z"]}}
 
 
