@@ -48,13 +48,38 @@ def _job(cfg_dict: dict) -> dict:
     return res
 
 
-def run_many(configs: list[dict], jobs: int, label: str) -> list[dict]:
-    """Run offline configs on ``jobs`` processes, printing progress; results in config order."""
+#: Upper bound on one live run (start-up of four processes + the scenario + shutdown), s.
+LIVE_RUN_TIMEOUT = 180
+
+
+def _live_job(cfg: dict) -> dict:
+    """One run over real processes and UDP: the demo without the recorder, its metrics.json."""
+    import subprocess
+    import tempfile
+    with tempfile.TemporaryDirectory(prefix="telepredict-live-") as tmp:
+        argv = [sys.executable, "-m", "dashboards", "demo", "--no-record", "--out", tmp,
+                "--seed", str(cfg["seed"]), "--particles", str(cfg["particles"]),
+                "--scenario", cfg["scenario"], "--preset", cfg["preset"]]
+        if cfg.get("duration"):
+            argv += ["--duration", str(cfg["duration"])]
+        p = subprocess.run(argv, capture_output=True, text=True, timeout=LIVE_RUN_TIMEOUT)
+        if p.returncode != 0:
+            tail = (p.stderr or p.stdout).strip().splitlines()[-5:]
+            raise RuntimeError(f"live run seed {cfg['seed']} failed ({p.returncode}): " + " | ".join(tail))
+        (run_dir,) = [d for d in Path(tmp).iterdir() if d.is_dir()]
+        res = json.loads((run_dir / "metrics.json").read_text())
+    res["particles"], res["seed"] = cfg["particles"], cfg["seed"]
+    return res
+
+
+def run_many(configs: list[dict], jobs: int, label: str, live: bool = False) -> list[dict]:
+    """Run configs (offline on ``jobs`` processes; live one after another, since live runs
+    sharing the cores would disturb each other's timing); results in config order."""
     out: list[dict | None] = [None] * len(configs)
     t0 = time.perf_counter()
-    if jobs <= 1:
+    if jobs <= 1 or live:
         for i, c in enumerate(configs):
-            out[i] = _job(c)
+            out[i] = _live_job(c) if live else _job(c)
             _progress(label, i + 1, len(configs), t0)
         return out
     with ProcessPoolExecutor(max_workers=jobs) as pool:
@@ -89,7 +114,7 @@ def table2(args) -> dict:
                 slave_predictors=("pf", "hold"), master_predictors=("pf_contact", "pf", "hold"))
     configs = [dict(base, particles=n, seed=s) for n in counts for s in range(args.seeds)]
     t0 = time.perf_counter()
-    results = run_many(configs, args.jobs, "table2")
+    results = run_many(configs, args.jobs, "table2", live=args.live)
     wall = time.perf_counter() - t0
     rows = []
     for n in counts:
@@ -106,7 +131,7 @@ def table2(args) -> dict:
         row["hold_force_3d_full_mN"] = mean_ci([_scale(_err(r, "master", "hold", "full"), 1e3) for r in rs])
         row["pf_n_final"] = mean_ci([r["master"].get("pf", {}).get("n_particles") for r in rs])
         rows.append(row)
-    return {"experiment": "table2", "seeds": args.seeds, "particles": counts, "wall_time_s": wall,
+    return {"experiment": "table2", "mode": "live" if args.live else "offline", "seeds": args.seeds, "particles": counts, "wall_time_s": wall,
             "runs": len(configs), "jobs": args.jobs, "rows": rows, "paper": PAPER_TABLE2,
             "paired": _paired_changes(results, counts)}
 
@@ -162,7 +187,7 @@ def _ci(e: dict, digits: int = 3) -> str:
 
 def table2_report(res: dict, out: Path) -> str:
     lines = ["# Table 2 reproduced: error vs number of particles", "",
-             f"{res['runs']} offline runs ({res['seeds']} seeds per particle count, lee2010 scenario and "
+             f"{res['runs']} {res['mode']} runs ({res['seeds']} seeds per particle count, lee2010 scenario and "
              f"delay preset), {res['wall_time_s']:.1f} s wall time on {res['jobs']} processes. "
              "RMSE, mean ± 95 % CI over seeds. *x* = the first axis only (the paper's 'Axis 1'); "
              "*3-D* = Euclidean error of the tip position / force vector.", "",
@@ -255,7 +280,7 @@ def pf_vs_ekf(args) -> dict:
                 slave_predictors=("pf", "ekf", "kf", "hold"))
     configs = [dict(base, seed=s) for s in range(args.seeds)]
     t0 = time.perf_counter()
-    results = run_many(configs, args.jobs, "pf-vs-ekf")
+    results = run_many(configs, args.jobs, "pf-vs-ekf", live=args.live)
     wall = time.perf_counter() - t0
     rows = {}
     for name in PF_EKF_NAMES:
@@ -265,7 +290,7 @@ def pf_vs_ekf(args) -> dict:
               for name in ("pf", "ekf", "kf", "hold")}
     ratio = [(_err(r, "master", "ekf", "window", metric="mse") or np.nan) /
              (_err(r, "master", "pf", "window", metric="mse") or np.nan) for r in results]
-    return {"experiment": "pf-vs-ekf", "seeds": args.seeds, "particles": args.particles[0], "wall_time_s": wall,
+    return {"experiment": "pf-vs-ekf", "mode": "live" if args.live else "offline", "seeds": args.seeds, "particles": args.particles[0], "wall_time_s": wall,
             "force": rows, "motion_full_rmse_mm": motion,
             "ekf_over_pf_window_mse": mean_ci([x for x in ratio if np.isfinite(x)]), "paper": PAPER_PF_EKF_WINDOW}
 
@@ -273,7 +298,7 @@ def pf_vs_ekf(args) -> dict:
 def pf_vs_ekf_report(res: dict, out: Path) -> str:
     k2, k = 1e6, 1e3
     lines = ["# PF vs EKF on force (paper Fig. 6)", "",
-             f"{res['seeds']} seeds, {res['particles']} particles, offline lee2010, {res['wall_time_s']:.1f} s. "
+             f"{res['seeds']} seeds, {res['particles']} particles, {res['mode']} lee2010, {res['wall_time_s']:.1f} s. "
              "Mean ± 95 % CI over seeds. The paper reports 'MSE' 198 (PF) vs 846 (EKF) mN in 3.0–3.5 s "
              "(ratio ≈ 4.3) with loose units; here MSE (mN²), RMSE and MAE (mN) side by side.", "",
              "| force predictor | 3.0–3.5 s MSE (mN²) | 3.0–3.5 s RMSE (mN) | 3.0–3.5 s MAE (mN) | run RMSE (mN) |",
@@ -314,14 +339,14 @@ def parse_args(argv):
     p.add_argument("--scenario", default="lee2010")
     p.add_argument("--preset", default="lee2010")
     p.add_argument("--duration", type=shell.positive_float, default=None, help="seconds per run (default scenario's)")
-    p.add_argument("--live", action="store_true", help="not available yet: experiments run offline (see report)")
+    p.add_argument("--live", action="store_true",
+                   help="run every configuration over real processes and UDP (python -m dashboards demo "
+                        "--no-record), one after another, instead of the offline driver; ~10 s a run")
     a = p.parse_args(argv)
     if a.seeds < 1:
         p.error("--seeds must be ≥ 1")
     if a.jobs < 1:
         p.error("--jobs must be ≥ 1")
-    if a.live:
-        p.error("--live is not implemented yet; the offline driver runs the same cores (use `demo` for a live run)")
     if a.particles is None:
         a.particles = [100, 200, 300, 400, 500, "kld"] if a.name == "table2" else [200]
     return a

@@ -147,3 +147,16 @@ def test_bad_arguments_exit_2_with_one_line(argv):
     assert p.returncode == 2, (p.returncode, p.stderr)
     assert "Traceback" not in p.stderr
     assert "error" in p.stderr.lower()
+
+
+@pytest.mark.slow
+def test_live_experiment_runs_over_real_processes(tmp_path):
+    out = tmp_path / "live"
+    p = subprocess.run([sys.executable, "-m", "dashboards", "experiment", "pf-vs-ekf", "--live", "--seeds", "2",
+                        "--duration", "1.5", "--out", str(out)], capture_output=True, text=True, timeout=300, env=ENV)
+    assert p.returncode == 0, p.stderr[-2000:]
+    res = json.loads((out / "results.json").read_text())
+    assert res["mode"] == "live" and res["seeds"] == 2
+    for name in ("pf_contact", "pf", "ekf", "kf", "hold"):
+        assert res["force"][name]["full_rmse"]["n"] == 2
+    assert "live lee2010" in (out / "report.md").read_text()
