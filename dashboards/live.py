@@ -65,10 +65,6 @@ class Resync:
                 "events": self.events[:20]}
 
 
-def delay_tracker() -> DelayTracker:
-    return DelayTracker()
-
-
 def link_summary(link, bank, received: int) -> dict:
     """The summary's receive-side sample counters (the remote stream this side predicts).
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import signal
 import sys
@@ -40,16 +41,6 @@ def listen_address(text: str) -> tuple[str, int]:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def nonnegative_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (v >= 0 and v != float("inf")):
-        raise argparse.ArgumentTypeError(f"expected a finite number ≥ 0, got {text!r}")
-    return v
-
-
 def particles_arg(text: str):
     if text == "kld":
         return "kld"
@@ -62,14 +53,25 @@ def particles_arg(text: str):
     return n
 
 
-def positive_float(text: str) -> float:
+def _number(text: str, *, allow_zero: bool) -> float:
     try:
         v = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not v > 0 or v != v or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a positive finite number, got {text!r}")
+    if not (math.isfinite(v) and (v >= 0 if allow_zero else v > 0)):
+        raise argparse.ArgumentTypeError(
+            f"expected a finite number {'≥ 0' if allow_zero else '> 0'}, got {text!r}")
     return v
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    return _number(text, allow_zero=False)
+
+
+def nonnegative_float(text: str) -> float:
+    """argparse type: a finite number ≥ 0."""
+    return _number(text, allow_zero=True)
 
 
 def add_common_args(p: argparse.ArgumentParser, default_predictor: str, predictors: list[str]) -> None:
@@ -118,6 +120,15 @@ class StopFlag:
     def _handler(self, signum, frame):
         self.stop = True
         self.signal = signal.Signals(signum).name
+
+
+def load_scenario(name_or_path: str):
+    """The scenario, or a UsageError naming the file and key (exit 2, one line)."""
+    from master.scenario import load_scenario as _load
+    try:
+        return _load(name_or_path)
+    except (ValueError, OSError) as exc:
+        raise UsageError(str(exc)) from None
 
 
 def load_key(path: str | None) -> bytes | None:

@@ -33,13 +33,9 @@ def run(argv=None) -> int:
     shell.setup_logging(args.log_level, "master")
     from dashboards.live import RemoteStream, finish, put_diagnostics
     from master.core import MasterConfig, MasterCore
-    from master.scenario import load_scenario
     from netem.link import Kind, Link, enlarge_rcvbuf
 
-    try:
-        sc = load_scenario(args.scenario)
-    except (ValueError, OSError) as exc:
-        raise shell.UsageError(str(exc)) from None
+    sc = shell.load_scenario(args.scenario)
     key = shell.load_key(args.key_file)
     clock = shell.make_clock(args.clock_offset)
     host, port = args.connect

@@ -58,14 +58,10 @@ def run(argv=None) -> int:
     args = parse_args(argv)
     shell.setup_logging(args.log_level, "slave")
     from dashboards.live import RemoteStream, finish, put_diagnostics
-    from master.scenario import load_scenario
     from netem.link import Kind, Link, enlarge_rcvbuf
     from slave.core import SlaveConfig, SlaveCore
 
-    try:
-        sc = load_scenario(args.scenario)
-    except (ValueError, OSError) as exc:
-        raise shell.UsageError(str(exc)) from None
+    sc = shell.load_scenario(args.scenario)
     key = shell.load_key(args.key_file)
     clock = shell.make_clock(args.clock_offset)
     core = SlaveCore(SlaveConfig(scene=sc.scene, predictor=args.predictor, particles=args.particles,
