@@ -34,6 +34,18 @@ __all__ = ["Scara", "IKSolution"]
 _TWO_PI = 2.0 * math.pi
 
 
+def parse_pose(pose, what: str = "pose") -> tuple[float, float, float, float]:
+    """(x, y, z, roll) as four finite floats, or a ValueError naming ``what``."""
+    try:
+        x, y, z, roll = pose
+        x = float(x); y = float(y); z = float(z); roll = float(roll)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be 4 numbers (x, y, z, roll), got {pose!r}") from None
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z) and math.isfinite(roll)):
+        raise ValueError(f"{what} must be finite, got {(x, y, z, roll)}")
+    return x, y, z, roll
+
+
 @dataclass(frozen=True)
 class IKSolution:
     """Result of :meth:`Scara.solve`.
@@ -178,13 +190,7 @@ class Scara:
         """Scalar IK in the math module: returns (q tuple, clamped, reasons, branch)."""
         if elbow not in ("right", "left", "nearest"):
             raise ValueError(f"elbow must be 'right', 'left' or 'nearest', got {elbow!r}")
-        try:
-            x, y, z, roll = pose
-            x = float(x); y = float(y); z = float(z); roll = float(roll)
-        except (TypeError, ValueError):
-            raise ValueError(f"pose must be 4 numbers (x, y, z, roll), got {pose!r}") from None
-        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z) and math.isfinite(roll)):
-            raise ValueError(f"pose must be finite, got {(x, y, z, roll)}")
+        x, y, z, roll = parse_pose(pose)
         if q_ref is not None:
             q_ref = [float(v) for v in q_ref]
             if len(q_ref) != 4 or not all(math.isfinite(v) for v in q_ref):

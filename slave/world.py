@@ -35,7 +35,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import pymunk
 
-from .kinematics import Scara
+from .kinematics import Scara, parse_pose
 from .scenes import Scene, get_scene
 
 __all__ = ["World", "WorldState", "WorldParams"]
@@ -261,13 +261,7 @@ class World:
         q1, q2, q1d, q2d = self._joint        # read after the previous step (or reset)
 
         # --- command: clamp into the reachable workspace
-        try:
-            xt, yt, zt, rollt = target_pose
-            xt = float(xt); yt = float(yt); zt = float(zt); rollt = float(rollt)
-        except (TypeError, ValueError):
-            raise ValueError(f"target_pose must be 4 numbers (x, y, z, roll), got {target_pose!r}") from None
-        if not (math.isfinite(xt) and math.isfinite(yt) and math.isfinite(zt) and math.isfinite(rollt)):
-            raise ValueError(f"target_pose must be finite, got {(xt, yt, zt, rollt)}")
+        xt, yt, zt, rollt = parse_pose(target_pose, "target_pose")
         qb = arm.ik_branch(xt, yt, q2 >= 0.0)
         if qb is not None:
             clamped = False
