@@ -3,14 +3,14 @@
     python -m dashboards.calibrate [--seeds 100 101] [--jobs 2]
 
 1. One offline lee2010 run per calibration seed captures the master's delayed force stream
-   (sample time, arrival time, noisy value, true value, the master's own position u at sample
-   time, and u at every 1 kHz tick).  The force stream does not depend on the master's
+   (sample time, arrival time, noisy value, true value, the contact PF's input u at sample
+   time, and u at every 1 kHz tick: the slave command the master rebuilds, master/core.py).  The force stream does not depend on the master's
    predictors (the operator model takes no force feedback), so it is captured once.
 2. Every candidate of a small grid is replayed on the captured streams exactly as the
    master core runs it (observe at arrival, predict at every tick with the current u),
    scored like dashboards/evaluation.py (ticks interpolated at the truth's sample times,
    3-D RMSE over the whole run), and the grid point with the lowest mean RMSE is printed.
-Bounded: 16 grid points x 2 seeds, ~2-3 min on 2 cores.  The chosen values are frozen by
+Bounded: 16 grid points x 4 seeds, ~4 min on 2 cores (2 seeds cannot tell the top points apart).  The chosen values are frozen by
 hand into master/core.py DEFAULT_MODEL_PARAMS (docs/calibration.md).
 """
 from __future__ import annotations
@@ -23,10 +23,11 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-#: The fixed part (physics of the lee2010 task: a wall on x, friction/levels on y, z).
-BASE = {"side": (float("nan"), 0, 0), "f_max": 10.0, "k_min": 100.0}
+#: The fixed part (physics of the lee2010 task: a wall on x, friction/levels on y, z; q_c, q_b, lag
+#: from an earlier grid, docs/calibration.md).
+BASE = {"side": (float("nan"), 0, 0), "f_max": 10.0, "k_min": 100.0, "q_c": 1e-6, "q_b": 1.0, "lag": 0.0}
 #: The search space.
-GRID = {"k_max": (600.0, 2000.0), "q_c": (1e-6, 1e-5), "q_b": (1.0, 10.0), "lag": (0.0, 0.02)}
+GRID = {"sigma": (0.5, 1.5), "k_max": (300.0, 600.0), "mu_max": (0.3, 1.0), "v_slip": (0.005, 0.02)}
 #: Signal-only force models (pf, ekf, kf on `force`): (process-noise intensity q in N^2/s^3, velocity
 #: correlation time tau_v in s; None = constant velocity).
 FORCE_Q = ((10.0, None), (1e5, 0.005), (1e5, 0.01), (3e5, 0.005), (1e6, 0.003))
@@ -59,7 +60,7 @@ def capture(seed: int) -> dict:
 
     def tick(self, now):
         out = ot(self, now)
-        rec["tick"].append((now, self.pose[:3].copy()))
+        rec["tick"].append((now, np.array(self.contact_u, dtype=float)))
         return out
 
     mc.MasterCore.on_force, mc.MasterCore.tick = on_force, tick
@@ -105,7 +106,7 @@ def _job(args):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m dashboards.calibrate")
-    ap.add_argument("--seeds", type=int, nargs="+", default=[100, 101])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[100, 101, 102, 103])
     ap.add_argument("--jobs", type=int, default=2)
     a = ap.parse_args(argv)
     if min(a.seeds) < 100:

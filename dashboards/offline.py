@@ -46,6 +46,7 @@ class OfflineConfig:
     master_predictors: tuple[str, ...] | None = None
     command_blend: float = 0.02             # slave command smoothing (slave/command.py)
     feedforward: str = "model"              # slave velocity feed-forward (slave/core.py)
+    contact_input: str = "command"          # pf_contact's input (master/core.py)
 
 
 def _params(cfg: OfflineConfig) -> dict:
@@ -61,7 +62,8 @@ def build_cores(cfg: OfflineConfig):
     master = MasterCore(sc, MasterConfig(predictor=cfg.master_predictor, particles=cfg.particles,
                                          seed=cfg.seed, motion_period=1.0 / sc.motion_rate,
                                          force_period=1.0 / sc.force_rate, motion_noise=motion_noise,
-                                         predictors=cfg.master_predictors,
+                                         predictors=cfg.master_predictors, command_blend=cfg.command_blend,
+                                         contact_input=cfg.contact_input,
                                          **_params(cfg)))
     slave = SlaveCore(SlaveConfig(scene=sc.scene, predictor=cfg.slave_predictor, particles=cfg.particles,
                                   seed=cfg.seed, motion_period=1.0 / sc.motion_rate,

@@ -96,6 +96,10 @@ def add_common_args(p: argparse.ArgumentParser, default_predictor: str, predicto
     p.add_argument("--clock-offset", type=float, default=0.0, metavar="S",
                    help="add S seconds to this process's clock (to test unsynchronised hosts)")
     p.add_argument("--no-noise", action="store_true", help="turn the scenario's sensor noise off")
+    p.add_argument("--command-blend", type=nonnegative_float, default=0.02, metavar="S",
+                   help="the slave spreads each new sample's jump of its prediction over S seconds before it "
+                        "reaches the arm; the master rebuilds that command, so give both the same "
+                        "(default 0.02 = one motion period; 0 = off)")
     p.add_argument("--realtime", action="store_true", help="ask for SCHED_FIFO (says so when not permitted)")
     p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
 

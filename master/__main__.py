@@ -25,6 +25,9 @@ def parse_args(argv):
     p.add_argument("--connect", type=shell.address, required=True, metavar="HOST:PORT",
                    help="UDP address of the slave, or of the proxy in front of it")
     shell.add_common_args(p, "pf_contact", ["pf_contact", "pf", "kf", "ekf", "hold"])
+    p.add_argument("--contact-input", choices=["command", "position"], default="command",
+                   help="input u of the pf_contact force model: the slave's arm command as rebuilt from the "
+                        "samples we sent (default) or this device's own position")
     return p.parse_args(argv)
 
 
@@ -52,7 +55,8 @@ def run(argv=None) -> int:
     t0 = clock() / 1e9
     core = MasterCore(sc, MasterConfig(predictor=args.predictor, particles=args.particles, seed=args.seed,
                                        motion_period=1.0 / sc.motion_rate, force_period=1.0 / sc.force_rate,
-                                       motion_noise=None if args.no_noise else sc.noise["motion"].make()),
+                                       motion_noise=None if args.no_noise else sc.noise["motion"].make(),
+                                       contact_input=args.contact_input, command_blend=args.command_blend),
                       t0=t0)
     core.bank.warm_up()
     t0 = clock() / 1e9

@@ -5,9 +5,11 @@ Time is an argument (seconds on the master's clock); the live process
 it. Each tick: the operator moves the device; every ``motion_period`` a pose
 sample (true pose in slave coordinates + sensor noise) is due for sending;
 every predictor estimates the slave's *current* contact force from the
-delayed force samples — the input-aware ``pf_contact`` uses the master's own
-position (known here without delay) as its input u — and the one in charge is
-rendered to the hand within the device's limits.
+delayed force samples — the input-aware ``pf_contact`` takes as its input u
+the slave's arm command as the master rebuilds it from its own sent samples
+(slave.command.CommandReplica; ``contact_input="position"``: the master's own
+position) — and the one in charge is rendered to the hand within the device's
+limits.
 
 Safety: when force samples stop arriving, the rendered force fades linearly to
 zero (after ``stale_after``, over ``fade_time``: within 100 ms by default), so
@@ -34,6 +36,7 @@ from master.device import DeviceMap, HapticDevice
 from master.operator import Operator
 from predict.bank import finite as _finite
 from predict.bank import PredictorBank, component_seed, standard_specs, with_predictor as _with
+from slave.command import CommandReplica
 
 
 FORCE_GROUPS = {"all": slice(0, 3), "x": slice(0, 1)}
@@ -42,7 +45,7 @@ FORCE_GROUPS = {"all": slice(0, 3), "x": slice(0, 1)}
 #: offline lee2010 run, never on the evaluation seeds; docs/calibration.md).
 DEFAULT_MODEL_PARAMS = {"force": {"side": (-1, 0, 0), "q": 1e6, "tau_v": 0.003},
                         "contact": {"side": (float("nan"), 0, 0), "f_max": 10.0, "k_min": 100.0,
-                                    "k_max": 600.0, "q_c": 1e-6, "q_b": 1.0, "lag": 0.0}}
+                                    "k_max": 600.0, "q_c": 1e-6, "q_b": 1.0, "lag": 0.0, "sigma": 1.5}}
 
 
 class PositionHistory:
@@ -93,6 +96,10 @@ class MasterConfig:
     motion_noise: object | None = None
     model_params: dict = field(default_factory=lambda: dict(DEFAULT_MODEL_PARAMS))
     predictors: tuple[str, ...] | None = None   # subset of pf_contact, pf, kf, ekf, hold (default all)
+    contact_input: str = "command"    # pf_contact's input u: "command" (the slave's command as rebuilt
+                                      # by slave.command.CommandReplica) or "position" (our own position)
+    command_blend: float = 0.02       # the slave's command blend, for the replica (slave/command.py)
+    delay_smoothing: float = 0.05     # EMA weight per force sample of the forward-delay estimate
 
 
 class MasterCore:
@@ -111,7 +118,11 @@ class MasterCore:
             raise ValueError(f"unknown predictor {cfg.predictor!r}; choose from {self.bank.names}")
         self.evaluator = StreamEvaluator(self.bank.names, dim=3, groups=FORCE_GROUPS)
         self.noise_rng = np.random.default_rng(component_seed(cfg.seed, "master.motion_noise"))
-        self.history = PositionHistory()
+        if cfg.contact_input not in ("command", "position"):
+            raise ValueError(f"contact_input must be 'command' or 'position', got {cfg.contact_input!r}")
+        self.replica = CommandReplica(cfg.command_blend, model_params=cfg.model_params.get("motion"))
+        self.forward_delay: float | None = None   # s, estimate (see on_force)
+        self.history = PositionHistory()          # pf_contact's input u over time
         self._accepted = 0
         self.next_motion = t0
         self.motion_seq = 0
@@ -152,6 +163,7 @@ class MasterCore:
             return False
         if truth is not None:
             self.evaluator.add_truth(sample_time, truth)
+        self._track_delay(arrival - sample_time)
         accepted = self.bank.observe(sample_time, values, u=self.history.at(sample_time))
         if accepted:
             self.last_arrival = arrival if self.last_arrival is None else max(self.last_arrival, arrival)
@@ -161,9 +173,20 @@ class MasterCore:
                 self.evaluator.add_one_steps(step, self.bank.predict_all(step, u=self.history.at(step)))
         return accepted
 
+    def _track_delay(self, delay: float) -> None:
+        """Forward-delay estimate for the replica: a smoothed return delay. The lee2010 preset
+        shares one delay process between the directions; on asymmetric paths this is biased by
+        the difference, which only shifts the replica's timing (docs/master.md)."""
+        if self.forward_delay is None:
+            self.forward_delay = delay
+        else:
+            self.forward_delay += self.cfg.delay_smoothing * (delay - self.forward_delay)
+        self.replica.delay = self.forward_delay
+
     def reset_session(self) -> None:
         """The slave restarted: its old force samples say nothing about the new session."""
         self.bank.reset()
+        self.replica.reset()
         self.last_arrival = None
 
     # -- the tick -----------------------------------------------------------
@@ -176,19 +199,21 @@ class MasterCore:
         tau = now - self.t0
         self.device_pos = self.device.read(self.operator.position(tau))   # clamp + encoder quantisation
         self.pose = np.asarray(self.map.to_slave(self.device_pos), dtype=float)
-        self.history.append(now, self.pose[:3])
         motion = None
         if now >= self.next_motion:
             sent = self.pose
             if self.cfg.motion_noise is not None:
                 sent = self.pose + self.cfg.motion_noise.sample(self.noise_rng, 4)
             motion = (sent, self.pose.copy())
+            self.replica.sent(now, sent)
             self.motion_seq += 1
             self.next_motion = self.t0 + self.motion_seq * self.cfg.motion_period
+        self.contact_u = self._contact_input(now)
+        self.history.append(now, self.contact_u)
 
         force = np.zeros(3)
         if self.bank.last_sample_time is not None:
-            preds = self.bank.predict_all(now, u=self.pose[:3])
+            preds = self.bank.predict_all(now, u=self.contact_u)
             self.last_predictions = preds
             self.evaluator.add_predictions(now, preds)
             force = preds[self.cfg.predictor] * self._fade(now)
@@ -199,6 +224,14 @@ class MasterCore:
         if self.last_arrival is not None and now - self.last_arrival > self.cfg.stale_after + self.cfg.fade_time:
             self.stale_rendered_max = max(self.stale_rendered_max, mag)
         return motion, self.rendered
+
+    def _contact_input(self, now: float) -> np.ndarray:
+        """pf_contact's u at ``now``: the rebuilt slave command, or our position until there is one."""
+        if self.cfg.contact_input == "command":
+            cmd = self.replica.command(now)
+            if cmd is not None:
+                return cmd[:3]
+        return self.pose[:3]
 
     def _fade(self, now: float) -> float:
         stale = now - self.last_arrival - self.cfg.stale_after

@@ -42,9 +42,6 @@ def parse_args(argv):
     p.add_argument("--listen", type=shell.listen_address, required=True, metavar="HOST:PORT",
                    help="UDP address to receive motion on (the proxy's --upstream)")
     shell.add_common_args(p, "pf", ["pf", "kf", "ekf", "hold"])
-    p.add_argument("--command-blend", type=shell.nonnegative_float, default=0.02, metavar="S",
-                   help="spread each new sample's jump of the prediction over S seconds before it "
-                        "reaches the arm (default 0.02 = one motion period; 0 = off)")
     p.add_argument("--feedforward", choices=["model", "command"], default="model",
                    help="arm velocity feed-forward: the predictor's own slope (default; no velocity pulses "
                         "when a new sample re-estimates the motion, so no force chatter at the wall) or the "

@@ -50,3 +50,60 @@ class CommandBlender:
                 self._offset = None
         self._last_out = out
         return out
+
+
+#: The slave's motion-model parameters (calibrated, docs/calibration.md). Here, beside the
+#: command path, because the master's CommandReplica must use the very same ones.
+MOTION_MODEL_PARAMS: dict = {"q": 0.1}
+
+
+class CommandReplica:
+    """The slave's arm command, reconstructed at the master (a Smith-predictor-style model).
+
+    The force the master feels is the slave pressing its *command* into the
+    environment, and that command is the slave's prediction from samples the
+    master itself sent. So the master can rebuild it: it runs the slave's motion
+    model (as a Kalman filter: the slave's PF agrees with it to well under a
+    millimetre) and the same CommandBlender on its own sent samples, each one
+    taken in once the estimated forward delay has passed. The contact PF then
+    relates force to this command instead of the master's own position, which
+    differs from it by the whole of the slave's prediction error.
+
+    ``delay`` is the forward-delay estimate in seconds, set by the caller
+    (``delay = ...``); the slave's ``max_horizon`` hold is reproduced too.
+    """
+
+    def __init__(self, blend: float = 0.02, model_params: dict | None = None, max_horizon: float = 0.3,
+                 delay: float = 0.0):
+        from predict import make
+        self._kf = make("kf", model="motion", dim=4, **(MOTION_MODEL_PARAMS if model_params is None else model_params))
+        self.blender = CommandBlender(blend)
+        self.max_horizon = float(max_horizon)
+        self.delay = float(delay)
+        self._pending: list = []       # (sample time, values) sent but not yet at the slave
+        self._i = 0
+
+    def reset(self) -> None:
+        self._kf.reset()
+        self.blender.reset()
+        self._pending, self._i = [], 0
+
+    def sent(self, t: float, values) -> None:
+        """A motion sample the master sent at (sample time) ``t``."""
+        self._pending.append((float(t), np.array(values, dtype=float)))
+
+    def command(self, now: float) -> np.ndarray | None:
+        """The slave's command at ``now`` as far as the master can tell; None before any sample is in."""
+        pending, i = self._pending, self._i
+        while i < len(pending) and pending[i][0] + self.delay <= now:
+            self._kf.observe(*pending[i])
+            i += 1
+        if i > 1024:                    # keep the list short
+            del pending[:i]
+            i = 0
+        self._i = i
+        last = self._kf.last_sample_time
+        if last is None:
+            return None
+        horizon = min(now, last + self.max_horizon)
+        return self.blender(now, self._kf.predict(horizon), last)

@@ -31,7 +31,7 @@ from dashboards.evaluation import StreamEvaluator
 from dashboards.live import duration_stats as _stats
 from predict.bank import finite as _finite
 from predict.bank import PredictorBank, component_seed, standard_specs, with_predictor as _with
-from slave.command import CommandBlender
+from slave.command import MOTION_MODEL_PARAMS, CommandBlender
 from slave.world import World
 
 #: Time step of the predictor-slope velocity feed-forward (s).
@@ -41,7 +41,7 @@ MOTION_GROUPS = {"position": slice(0, 3), "roll": slice(3, 4), "x": slice(0, 1)}
 
 #: Model parameters of the slave's motion predictors (calibrated on seeds ≥ 100 of the
 #: offline lee2010 run, never on the evaluation seeds; docs/calibration.md).
-DEFAULT_MODEL_PARAMS: dict = {"motion": {"q": 0.1}}
+DEFAULT_MODEL_PARAMS: dict = {"motion": MOTION_MODEL_PARAMS}
 
 
 @dataclass

@@ -43,3 +43,71 @@ def test_zero_blend_passes_through():
     b = CommandBlender(0.0)
     assert b(0.0, np.array([1.0]), 1)[0] == 1.0
     assert b(0.001, np.array([2.0]), 2)[0] == 2.0
+
+
+def _slave_and_replica(delay, blend=0.02):
+    from slave.command import CommandReplica
+    from slave.core import SlaveConfig, SlaveCore
+    slave = SlaveCore(SlaveConfig(predictor="kf", predictors=("kf",), command_blend=blend))
+    return slave, CommandReplica(blend, delay=delay)
+
+
+def test_replica_rebuilds_the_slave_command_exactly_when_the_delay_is_known():
+    """Same samples, same model, same blender: with the true forward delay the master's replica
+    gives the slave's arm command itself (to rounding), tick by tick, through a reach."""
+    from master.operator import min_jerk
+    delay = 0.0635                 # between ticks: no rounding ties on who sees a sample first
+    slave, replica = _slave_and_replica(delay)
+    rng = np.random.default_rng(3)
+    home = np.array(slave.world.state.tip, dtype=float)
+    goal = home + np.array([0.04, 0.03, 0.0, 0.2])
+    pending = []
+    worst, n, first_in = 0.0, 0, float("inf")
+    for k in range(1500):
+        now = k * 1e-3
+        if k % 20 == 0:
+            s = min(1.0, now / 1.0)
+            sample = home + (goal - home) * float(min_jerk(s)[0]) + rng.normal(0, 3e-4, 4)
+            pending.append((now, sample))
+            replica.sent(now, sample)
+        while pending and pending[0][0] + delay <= now:
+            t_s, v = pending.pop(0)
+            slave.on_motion(t_s, now, v)
+            first_in = min(first_in, now)
+        slave.tick(now)
+        cmd = replica.command(now)
+        if slave.bank.last_sample_time is None:      # the slave holds its tip; the replica has nothing
+            assert cmd is None
+            continue
+        if now < first_in + 0.12:     # the slave's first blends start from its tip, which only it knows (decays 20x a sample)
+            continue
+        worst = max(worst, float(np.max(np.abs(cmd - slave.blender._last_out))))
+        n += 1
+    assert n > 1300
+    assert worst < 1e-9
+
+
+def test_replica_with_a_wrong_delay_is_off_by_about_the_motion_over_the_error():
+    """A 20 ms delay error shifts which samples count as arrived: the command differs by roughly the
+    distance covered in 20 ms, not by more (the replica degrades gracefully)."""
+    from master.operator import min_jerk
+    slave, replica = _slave_and_replica(0.0835)
+    home = np.array(slave.world.state.tip, dtype=float)
+    goal = home + np.array([0.05, 0.0, 0.0, 0.0])
+    pending, errs = [], []
+    for k in range(1500):
+        now = k * 1e-3
+        if k % 20 == 0:
+            sample = home + (goal - home) * float(min_jerk(min(1.0, now))[0])
+            pending.append((now, sample))
+            replica.sent(now, sample)
+        while pending and pending[0][0] + 0.0635 <= now:
+            t_s, v = pending.pop(0)
+            slave.on_motion(t_s, now, v)
+        slave.tick(now)
+        cmd = replica.command(now)
+        if cmd is not None and now > 0.2:
+            errs.append(abs(cmd[0] - slave.blender._last_out[0]))
+    peak_speed = 0.05 * 1.875          # min-jerk peak speed over a 1 s, 5 cm reach (m/s)
+    assert max(errs) > 1e-4            # the wrong delay is visible ...
+    assert max(errs) < 2 * peak_speed * 0.02 + 1e-3    # ... but bounded by ~ the motion in the error
