@@ -66,7 +66,8 @@ def test_live_run_delivers_the_streams_through_the_proxy(live):
 def test_live_predictors_beat_hold_last(live):
     master, slave = live["metrics"]["master"], live["metrics"]["slave"]
     assert rmse(slave, "pf") < rmse(slave, "hold")
-    assert rmse(master, "pf_contact") < rmse(master, "hold")
+    # "well below": offline seeds 0-9 give 0.64 +- 0.04 x hold-last (sd over seeds ~0.07; docs/master.md)
+    assert rmse(master, "pf_contact") < 0.8 * rmse(master, "hold")
 
 
 @pytest.mark.slow
