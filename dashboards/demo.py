@@ -144,8 +144,8 @@ def run(argv=None) -> int:
         slave.ready("listening on")
         proxy.ready("forwarding")
         master_argv = [py, "-m", "master", "--connect", f"127.0.0.1:{proxy_port}",
-                       "--predictor", args.master_predictor, "--summary-json", str(out / "master.json"),
-                       *common, *([] if not args.no_record else ["--no-telemetry"])]
+                       "--predictor", args.master_predictor, "--slave-predictor", args.slave_predictor,
+                       "--summary-json", str(out / "master.json"), *common, *([] if not args.no_record else ["--no-telemetry"])]
         if args.duration:
             master_argv += ["--duration", str(args.duration)]
         master = Proc("master", master_argv, out, env)

@@ -63,7 +63,7 @@ def build_cores(cfg: OfflineConfig):
                                          seed=cfg.seed, motion_period=1.0 / sc.motion_rate,
                                          force_period=1.0 / sc.force_rate, motion_noise=motion_noise,
                                          predictors=cfg.master_predictors, command_blend=cfg.command_blend,
-                                         contact_input=cfg.contact_input,
+                                         contact_input=cfg.contact_input, slave_predictor=cfg.slave_predictor,
                                          **_params(cfg)))
     slave = SlaveCore(SlaveConfig(scene=sc.scene, predictor=cfg.slave_predictor, particles=cfg.particles,
                                   seed=cfg.seed, motion_period=1.0 / sc.motion_rate,

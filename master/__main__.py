@@ -28,6 +28,8 @@ def parse_args(argv):
     p.add_argument("--contact-input", choices=["command", "position"], default="command",
                    help="input u of the pf_contact force model: the slave's arm command as rebuilt from the "
                         "samples we sent (default) or this device's own position")
+    p.add_argument("--slave-predictor", choices=["pf", "kf", "ekf", "hold"], default="pf",
+                   help="the slave's --predictor, so the command replica replays the right one (default pf)")
     return p.parse_args(argv)
 
 
@@ -56,7 +58,8 @@ def run(argv=None) -> int:
     core = MasterCore(sc, MasterConfig(predictor=args.predictor, particles=args.particles, seed=args.seed,
                                        motion_period=1.0 / sc.motion_rate, force_period=1.0 / sc.force_rate,
                                        motion_noise=None if args.no_noise else sc.noise["motion"].make(),
-                                       contact_input=args.contact_input, command_blend=args.command_blend),
+                                       contact_input=args.contact_input, command_blend=args.command_blend,
+                                       slave_predictor=args.slave_predictor),
                       t0=t0)
     core.bank.warm_up()
     t0 = clock() / 1e9

@@ -99,6 +99,7 @@ class MasterConfig:
     contact_input: str = "command"    # pf_contact's input u: "command" (the slave's command as rebuilt
                                       # by slave.command.CommandReplica) or "position" (our own position)
     command_blend: float = 0.02       # the slave's command blend, for the replica (slave/command.py)
+    slave_predictor: str = "pf"       # the slave's predictor in charge, for the replica
     delay_smoothing: float = 0.05     # EMA weight per force sample of the forward-delay estimate
 
 
@@ -120,7 +121,8 @@ class MasterCore:
         self.noise_rng = np.random.default_rng(component_seed(cfg.seed, "master.motion_noise"))
         if cfg.contact_input not in ("command", "position"):
             raise ValueError(f"contact_input must be 'command' or 'position', got {cfg.contact_input!r}")
-        self.replica = CommandReplica(cfg.command_blend, model_params=cfg.model_params.get("motion"))
+        self.replica = CommandReplica(cfg.command_blend, model_params=cfg.model_params.get("motion"),
+                                      slave_predictor=cfg.slave_predictor)
         self.forward_delay: float | None = None   # s, estimate (see on_force)
         self.history = PositionHistory()          # pf_contact's input u over time
         self._accepted = 0

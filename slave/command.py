@@ -71,12 +71,19 @@ class CommandReplica:
 
     ``delay`` is the forward-delay estimate in seconds, set by the caller
     (``delay = ...``); the slave's ``max_horizon`` hold is reproduced too.
+    ``slave_predictor`` is the slave's predictor in charge: a PF is replayed as
+    the Kalman filter, kf/ekf/hold as themselves.
     """
 
     def __init__(self, blend: float = 0.02, model_params: dict | None = None, max_horizon: float = 0.3,
-                 delay: float = 0.0):
+                 delay: float = 0.0, slave_predictor: str = "pf"):
         from predict import make
-        self._kf = make("kf", model="motion", dim=4, **(MOTION_MODEL_PARAMS if model_params is None else model_params))
+        kinds = {"pf": "kf", "kf": "kf", "ekf": "ekf", "hold": "hold"}
+        if slave_predictor not in kinds:
+            raise ValueError(f"slave predictor must be one of {list(kinds)}, got {slave_predictor!r}")
+        params = MOTION_MODEL_PARAMS if model_params is None else model_params
+        self._kf = make(kinds[slave_predictor], model="motion", dim=4,
+                        **(params if kinds[slave_predictor] != "hold" else {}))
         self.blender = CommandBlender(blend)
         self.max_horizon = float(max_horizon)
         self.delay = float(delay)

@@ -45,19 +45,20 @@ def test_zero_blend_passes_through():
     assert b(0.001, np.array([2.0]), 2)[0] == 2.0
 
 
-def _slave_and_replica(delay, blend=0.02):
+def _slave_and_replica(delay, blend=0.02, predictor="kf"):
     from slave.command import CommandReplica
     from slave.core import SlaveConfig, SlaveCore
-    slave = SlaveCore(SlaveConfig(predictor="kf", predictors=("kf",), command_blend=blend))
-    return slave, CommandReplica(blend, delay=delay)
+    slave = SlaveCore(SlaveConfig(predictor=predictor, predictors=(predictor,), command_blend=blend))
+    return slave, CommandReplica(blend, delay=delay, slave_predictor=predictor)
 
 
-def test_replica_rebuilds_the_slave_command_exactly_when_the_delay_is_known():
+@pytest.mark.parametrize("predictor", ["kf", "ekf", "hold"])
+def test_replica_rebuilds_the_slave_command_exactly_when_the_delay_is_known(predictor):
     """Same samples, same model, same blender: with the true forward delay the master's replica
     gives the slave's arm command itself (to rounding), tick by tick, through a reach."""
     from master.operator import min_jerk
     delay = 0.0635                 # between ticks: no rounding ties on who sees a sample first
-    slave, replica = _slave_and_replica(delay)
+    slave, replica = _slave_and_replica(delay, predictor=predictor)
     rng = np.random.default_rng(3)
     home = np.array(slave.world.state.tip, dtype=float)
     goal = home + np.array([0.04, 0.03, 0.0, 0.2])
@@ -111,3 +112,9 @@ def test_replica_with_a_wrong_delay_is_off_by_about_the_motion_over_the_error():
     peak_speed = 0.05 * 1.875          # min-jerk peak speed over a 1 s, 5 cm reach (m/s)
     assert max(errs) > 1e-4            # the wrong delay is visible ...
     assert max(errs) < 2 * peak_speed * 0.02 + 1e-3    # ... but bounded by ~ the motion in the error
+
+
+def test_replica_rejects_an_unknown_slave_predictor():
+    from slave.command import CommandReplica
+    with pytest.raises(ValueError, match="slave predictor"):
+        CommandReplica(slave_predictor="magic")
