@@ -88,13 +88,16 @@ def run(cfg: OfflineConfig) -> dict:
     sent = {"motion": 0, "force": 0}
     got = {"motion": 0, "force": 0}
     delays = {"up": [], "down": []}
+    echo = None                        # forward delay of the newest motion sample the slave has
     for k in range(n_ticks):
         now = k * dt
         while to_master and to_master[0][0] <= now:
-            dep, _, t_s, vals, truth = heapq.heappop(to_master)
+            dep, _, t_s, vals, truth, fwd = heapq.heappop(to_master)
             got["force"] += 1
             delays["down"].append(dep - t_s)
             master.on_force(t_s, dep, vals, truth)
+            if fwd is not None:
+                master.on_forward_delay(fwd)
         motion, _ = master.tick(now)
         if motion is not None:
             sent["motion"] += 1
@@ -106,11 +109,12 @@ def run(cfg: OfflineConfig) -> dict:
             got["motion"] += 1
             delays["up"].append(dep - t_s)
             slave.on_motion(t_s, dep, vals, truth)
+            echo = dep - t_s           # what the link's echo fields tell the master (netem/link.py)
         f_sent, f_true, state = slave.tick(now)
         sent["force"] += 1
         for dep in down.process(now, FORCE_BYTES):
             seq += 1
-            heapq.heappush(to_master, (dep, seq, now, f_sent, f_true))
+            heapq.heappush(to_master, (dep, seq, now, f_sent, f_true, echo))
 
     m_sum, s_sum = master.summary(), slave.summary()
     m_sum["samples"] = {"sent": sent["motion"], "received": got["force"],

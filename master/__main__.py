@@ -87,6 +87,8 @@ def run(argv=None) -> int:
             now = now_ns / 1e9
             for t_s, msg in stream.poll(link, now, tel):
                 core.on_force(t_s, now, msg.values, msg.truth)
+                if link.forward_delay_ns is not None:     # the echo: our motion's delay to the slave
+                    core.on_forward_delay(link.forward_delay_ns / 1e9)
             motion, rendered = core.tick(now)
             t = now
             if motion is not None:

@@ -80,6 +80,53 @@ class PositionHistory:
         return self.v[i - 1] + w * (self.v[i] - self.v[i - 1])
 
 
+class ForwardDelay:
+    """The master's estimate of the forward (master -> slave) delay, for the command replica.
+
+    The return delay of force samples is fresh, but it is the other direction; the
+    slave's echo (carried by every force datagram: the forward delay of the newest
+    motion sample it had) is the right direction but a round trip old and changes only
+    at 50 Hz. So: a fast EMA of the return delays, plus the difference of slow EMAs
+    (both per force sample) of the echoes and of the return delays.
+    On lee2010, which shares one delay process between the directions, the difference
+    is ~0 and the fresh return delay does the work; on asymmetric paths the difference
+    carries the mean asymmetry -- where clocks are known to agree (the offline driver).
+    Between live processes the link's clock offset rests on NTP's symmetric-path
+    assumption, which puts half the asymmetry into each direction's measured delay, so
+    there the two agree and the estimate is about RTT/2 (docs/link.md). Differences
+    under ``deadband`` are left out: on lee2010 the slow difference is only noise and
+    a ~1 ms bias (the newest sample at the slave is more often a fast one), and adding
+    it made pf_contact worse (0.673 vs 0.656 x hold-last, seeds 100-105).
+    """
+
+    def __init__(self, fast: float = 0.05, slow: float = 0.001, deadband: float = 0.005):
+        self.fast_w, self.slow_w, self.deadband = float(fast), float(slow), float(deadband)
+        self.reset()
+
+    def reset(self) -> None:
+        self._fast = self._slow_back = self._slow_echo = None
+
+    @staticmethod
+    def _ema(old, x, w):
+        return x if old is None else old + w * (x - old)
+
+    def on_return(self, delay: float) -> None:
+        self._fast = self._ema(self._fast, delay, self.fast_w)
+        self._slow_back = self._ema(self._slow_back, delay, self.slow_w)
+
+    def on_echo(self, forward: float) -> None:
+        self._slow_echo = self._ema(self._slow_echo, forward, self.slow_w)
+
+    @property
+    def value(self) -> float | None:
+        if self._fast is None:
+            return self._slow_echo
+        if self._slow_echo is None:
+            return self._fast
+        diff = self._slow_echo - self._slow_back
+        return self._fast + math.copysign(max(0.0, abs(diff) - self.deadband), diff)
+
+
 @dataclass
 class MasterConfig:
     predictor: str = "pf_contact"     # the one rendered to the hand
@@ -100,7 +147,6 @@ class MasterConfig:
                                       # by slave.command.CommandReplica) or "position" (our own position)
     command_blend: float = 0.02       # the slave's command blend, for the replica (slave/command.py)
     slave_predictor: str = "pf"       # the slave's predictor in charge, for the replica
-    delay_smoothing: float = 0.05     # EMA weight per force sample of the forward-delay estimate
 
 
 class MasterCore:
@@ -123,7 +169,7 @@ class MasterCore:
             raise ValueError(f"contact_input must be 'command' or 'position', got {cfg.contact_input!r}")
         self.replica = CommandReplica(cfg.command_blend, model_params=cfg.model_params.get("motion"),
                                       slave_predictor=cfg.slave_predictor)
-        self.forward_delay: float | None = None   # s, estimate (see on_force)
+        self.forward_delay = ForwardDelay()
         self.history = PositionHistory()          # pf_contact's input u over time
         self._accepted = 0
         self.next_motion = t0
@@ -176,19 +222,21 @@ class MasterCore:
         return accepted
 
     def _track_delay(self, delay: float) -> None:
-        """Forward-delay estimate for the replica: a smoothed return delay. The lee2010 preset
-        shares one delay process between the directions; on asymmetric paths this is biased by
-        the difference, which only shifts the replica's timing (docs/master.md)."""
-        if self.forward_delay is None:
-            self.forward_delay = delay
-        else:
-            self.forward_delay += self.cfg.delay_smoothing * (delay - self.forward_delay)
-        self.replica.delay = self.forward_delay
+        self.forward_delay.on_return(delay)
+        self.replica.delay = self.forward_delay.value
+
+    def on_forward_delay(self, delay: float) -> None:
+        """The slave's echo: the forward delay (s) of the newest motion sample it had."""
+        if math.isfinite(delay) and 0.0 <= delay < 10.0:
+            self.forward_delay.on_echo(delay)
+            if self.forward_delay.value is not None:
+                self.replica.delay = self.forward_delay.value
 
     def reset_session(self) -> None:
         """The slave restarted: its old force samples say nothing about the new session."""
         self.bank.reset()
         self.replica.reset()
+        self.forward_delay.reset()
         self.last_arrival = None
 
     # -- the tick -----------------------------------------------------------

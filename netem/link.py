@@ -163,6 +163,7 @@ class Link:
         self._applied_at: int | None = None
         self.rtt_ns = 0
         self.sync_samples = 0
+        self.forward_delay_ns: int | None = None   # our last echoed datagram's one-way delay to the peer
 
     @property
     def lost(self) -> int:
@@ -411,6 +412,7 @@ class Link:
         self.rtt_ns, self.offset_ns = best
         self.sync_samples += 1
         self._slew(t4)
+        self.forward_delay_ns = self.to_local_ns(t3 - hold) - t1
 
     def _slew(self, now: int) -> None:
         err = self.offset_ns - self.applied_offset_ns

@@ -110,6 +110,9 @@ def test_offset_with_fake_clock_offset(udp, offset_ns):
     assert abs(B.offset_ns + offset_ns) < 1_000_000
     remote = B._clock()
     assert abs(A.to_local_ns(remote) - time.monotonic_ns()) < 5_000_000   # generous: not a timing claim
+    # the echo's one-way delay of our last datagram to the peer: loopback, so ~0, whatever the offset
+    assert A.forward_delay_ns is not None and abs(A.forward_delay_ns) < 5_000_000
+    assert B.forward_delay_ns is not None and abs(B.forward_delay_ns) < 5_000_000
 
 
 def _fuzz_datagrams(rng, n, valid_src, key):

@@ -1,0 +1,49 @@
+"""master.core pieces that need no processes: the forward-delay estimate and config checks."""
+import numpy as np
+import pytest
+
+from master.core import ForwardDelay, MasterConfig, MasterCore
+from master.scenario import load_scenario
+
+
+def test_forward_delay_follows_the_return_delay_when_the_paths_agree():
+    fd = ForwardDelay()
+    assert fd.value is None
+    rng = np.random.default_rng(0)
+    for k in range(3000):
+        d = 0.063 + 0.01 * np.sin(k / 300) + rng.normal(0, 1e-3)
+        fd.on_return(d)
+        fd.on_echo(d)
+    assert fd.value == pytest.approx(0.063 + 0.01 * np.sin(2999 / 300), abs=3e-3)
+
+
+def test_forward_delay_carries_the_asymmetry_the_echo_shows():
+    """20 ms forward, 100 ms back: the estimate converges to the forward delay (within the
+    dead band), not the return one; a 3 ms difference stays inside the dead band."""
+    fd = ForwardDelay()
+    for _ in range(5000):                # 5 s of force samples
+        fd.on_return(0.100)
+        fd.on_echo(0.020)
+    assert fd.value == pytest.approx(0.020 + fd.deadband, abs=1e-3)
+    fd.reset()
+    for _ in range(5000):
+        fd.on_return(0.063)
+        fd.on_echo(0.060)
+    assert fd.value == pytest.approx(0.063, abs=1e-9)
+    fd.reset()
+    assert fd.value is None
+
+
+def test_echo_alone_gives_an_estimate_and_bad_echoes_are_ignored():
+    sc = load_scenario("lee2010")
+    core = MasterCore(sc, MasterConfig())
+    for bad in (float("nan"), -1.0, 1e9):
+        core.on_forward_delay(bad)
+    assert core.forward_delay.value is None
+    core.on_forward_delay(0.05)
+    assert core.replica.delay == pytest.approx(0.05)
+
+
+def test_unknown_contact_input_is_refused():
+    with pytest.raises(ValueError, match="contact_input"):
+        MasterCore(load_scenario("lee2010"), MasterConfig(contact_input="telepathy"))
