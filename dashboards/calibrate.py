@@ -31,8 +31,9 @@ GRID = {"sigma": (0.5, 1.5), "k_max": (300.0, 600.0), "mu_max": (0.3, 1.0), "v_s
 #: Signal-only force models (pf, ekf, kf on `force`): (process-noise intensity q in N^2/s^3, velocity
 #: correlation time tau_v in s; None = constant velocity).
 FORCE_Q = ((10.0, None), (1e5, 0.005), (1e5, 0.01), (3e5, 0.005), (1e6, 0.003))
-#: Slave motion models (pf, kf on `motion`): white-acceleration intensity q (m^2/s^3), first seed only.
-MOTION_Q = (0.03, 0.1, 0.3, 1.0)
+#: Slave motion models (pf, kf on `motion`): (white-acceleration intensity q in m^2/s^3, velocity
+#: correlation time tau_v in s; None = constant velocity), first seed only.
+MOTION_Q = ((0.1, None), (0.3, None), (0.1, 0.3), (0.2, 0.2), (0.07, 0.3), (0.1, 0.5))
 
 
 def _force_job(args):
@@ -41,10 +42,10 @@ def _force_job(args):
 
 
 def _motion_job(args):
-    seed, q = args
+    seed, (q, tau_v) = args
     from dashboards.offline import OfflineConfig, run
     r = run(OfflineConfig(seed=seed, master_predictors=("hold",), master_predictor="hold",
-                          slave_predictors=("pf", "kf", "hold"), model_params={"motion": {"q": q}}))
+                          slave_predictors=("pf", "kf", "hold"), model_params={"motion": {"q": q, "tau_v": tau_v}}))
     return {k: v["full"]["rmse"] for k, v in r["slave"]["predictors"].items()}
 
 
@@ -134,9 +135,9 @@ def main(argv=None) -> int:
         print(f"  q={q[0]:g} tau_v={q[1]}: pf {row[0]:.3f}  ekf {row[1]:.3f}  kf {row[2]:.3f}")
     print("  chosen force (q, tau_v) by the PF's RMSE:", FORCE_Q[int(np.argmin(fres[:, 0]))])
     print(f"motion (seed {a.seeds[0]}), 3-D RMSE (mm):")
-    for q, m in zip(MOTION_Q, mres):
-        print(f"  q={q:g}: " + "  ".join(f"{k} {v * 1e3:.3f}" for k, v in m.items()))
-    print("  chosen motion q:", MOTION_Q[int(np.argmin([m["pf"] for m in mres]))])
+    for (q, tau_v), m in zip(MOTION_Q, mres):
+        print(f"  q={q:g} tau_v={tau_v}: " + "  ".join(f"{k} {v * 1e3:.3f}" for k, v in m.items()))
+    print("  chosen motion (q, tau_v):", MOTION_Q[int(np.argmin([m["pf"] for m in mres]))])
     print(f"wall {time.perf_counter() - t0:.0f} s")
     return 0
 
