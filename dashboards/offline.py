@@ -45,7 +45,7 @@ class OfflineConfig:
     slave_predictors: tuple[str, ...] | None = None    # subsets to run (default all)
     master_predictors: tuple[str, ...] | None = None
     command_blend: float = 0.02             # slave command smoothing (slave/command.py)
-    feedforward: str = "model"              # slave velocity feed-forward (slave/core.py)
+    feedforward: str = "auto"               # slave velocity feed-forward (slave/core.py)
     contact_input: str = "command"          # pf_contact's input (master/core.py)
 
 

@@ -58,4 +58,8 @@ def run_markdown(result: dict) -> str:
     if contact:
         lines += ["", f"Contact: {contact.get('ticks')} ms in contact, peak force "
                       f"{_fmt(contact.get('max_force_n'))} N."]
+    tracking = (s.get("arm") or {}).get("tracking") or {}
+    if tracking.get("free_rmse_m") is not None:
+        lines += ["", f"Tip vs the operator's hand: {_fmt(tracking['free_rmse_m'] * 1e3)} mm RMS in free space, "
+                      f"{_fmt(tracking['all_rmse_m'] * 1e3)} mm overall (the wall holds the tip back in a press)."]
     return "\n".join(lines) + "\n"

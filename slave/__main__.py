@@ -42,10 +42,11 @@ def parse_args(argv):
     p.add_argument("--listen", type=shell.listen_address, required=True, metavar="HOST:PORT",
                    help="UDP address to receive motion on (the proxy's --upstream)")
     shell.add_common_args(p, "pf", ["pf", "kf", "ekf", "hold"])
-    p.add_argument("--feedforward", choices=["model", "command"], default="model",
-                   help="arm velocity feed-forward: the predictor's own slope (default; no velocity pulses "
-                        "when a new sample re-estimates the motion, so no force chatter at the wall) or the "
-                        "command's derivative (tracks free motion ~2 mm closer, rings in contact)")
+    p.add_argument("--feedforward", choices=["auto", "model", "command"], default="auto",
+                   help="arm velocity feed-forward: the predictor's own slope while in contact and the "
+                        "command's derivative in free space (auto, default); the slope always (model: no "
+                        "velocity pulses at new samples, so no force chatter at the wall, but free motion "
+                        "lags ~2 mm more); or the derivative always (command: rings in contact)")
     p.add_argument("--hold-timeout", type=shell.positive_float, default=0.2, metavar="S",
                    help="safe-stop after this long without motion (default 0.2 s)")
     return p.parse_args(argv)

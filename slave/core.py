@@ -22,6 +22,8 @@ Measured for docs/safety.md: ``safe_stop_latency_s`` (last arrival -> safe stop)
 """
 from __future__ import annotations
 
+import bisect
+import collections
 import math
 from dataclasses import dataclass, field
 
@@ -59,8 +61,49 @@ class SlaveConfig:
     model_params: dict = field(default_factory=lambda: dict(DEFAULT_MODEL_PARAMS))
     predictors: tuple[str, ...] | None = None   # subset of pf, kf, ekf, hold (default all)
     command_blend: float = 0.02       # s over which a new sample's jump of the estimate is spread (slave/command.py)
-    feedforward: str = "model"        # arm velocity feed-forward: "model" (the predictor's slope) or
-                                      # "command" (the world differentiates the command)
+    feedforward: str = "auto"         # arm velocity feed-forward: "model" (the predictor's slope),
+                                      # "command" (the world differentiates the command) or "auto"
+                                      # (model in contact, command in free space; docs/slave.md)
+
+
+class TipTracking:
+    """How far the tip is from the operator's true pose (transparency), in free space and overall.
+
+    The truth arrives with the delayed samples, so the tip's recent poses are kept
+    (``keep`` ticks) and each true pose is compared with the tip at the tick nearest its
+    sample time. In contact the wall holds the tip back by design, so the free-space
+    figure is the one that says how well the arm follows.
+    """
+
+    def __init__(self, keep: int = 2048):
+        self._t = collections.deque(maxlen=keep)
+        self._tip = collections.deque(maxlen=keep)
+        self._contact = collections.deque(maxlen=keep)
+        self._sums = {"all": [0.0, 0], "free": [0.0, 0]}
+
+    def on_tick(self, t: float, tip: np.ndarray, in_contact: bool) -> None:
+        self._t.append(t)
+        self._tip.append(tip[:3])
+        self._contact.append(bool(in_contact))
+
+    def on_truth(self, t: float, truth) -> None:
+        ts = self._t
+        if not ts or t < ts[0] or t > ts[-1]:
+            return
+        i = bisect.bisect_left(ts, t)
+        if i == len(ts) or (i > 0 and t - ts[i - 1] < ts[i] - t):
+            i -= 1
+        e2 = float(np.sum((self._tip[i] - np.asarray(truth, dtype=float)[:3]) ** 2))
+        for key in ("all",) if self._contact[i] else ("all", "free"):
+            self._sums[key][0] += e2
+            self._sums[key][1] += 1
+
+    def summary(self) -> dict:
+        out = {}
+        for key, (s2, n) in self._sums.items():
+            out[f"{key}_rmse_m"] = math.sqrt(s2 / n) if n else None
+            out[f"{key}_n"] = n
+        return out
 
 
 class SlaveCore:
@@ -68,8 +111,8 @@ class SlaveCore:
 
     def __init__(self, cfg: SlaveConfig):
         self.cfg = cfg
-        if cfg.feedforward not in ("model", "command"):
-            raise ValueError(f"feedforward must be 'model' or 'command', got {cfg.feedforward!r}")
+        if cfg.feedforward not in ("model", "command", "auto"):
+            raise ValueError(f"feedforward must be 'model', 'command' or 'auto', got {cfg.feedforward!r}")
         self.world = World(scene=cfg.scene, dt=cfg.dt, seed=cfg.seed)
         self.blender = CommandBlender(cfg.command_blend)
         self.bank = PredictorBank(standard_specs("motion", only=_with(cfg.predictors, cfg.predictor)), dim=4, particles=cfg.particles,
@@ -77,6 +120,7 @@ class SlaveCore:
         if cfg.predictor not in self.bank.names:
             raise ValueError(f"unknown predictor {cfg.predictor!r}; choose from {self.bank.names}")
         self.evaluator = StreamEvaluator(self.bank.names, dim=4, groups=MOTION_GROUPS)
+        self.tracking = TipTracking()
         self.noise_rng = np.random.default_rng(component_seed(cfg.seed, "slave.force_noise"))
         self.last_arrival: float | None = None
         self.origin: float | None = None     # sample time of the first motion sample (run time 0)
@@ -117,6 +161,7 @@ class SlaveCore:
             self.origin = sample_time
         if truth is not None:
             self.evaluator.add_truth(sample_time, truth)
+            self.tracking.on_truth(sample_time, truth)
         accepted = self.bank.observe(sample_time, values)
         if accepted:
             self.last_arrival = arrival if self.last_arrival is None else max(self.last_arrival, arrival)
@@ -138,6 +183,7 @@ class SlaveCore:
         self.state = self.world.step(target, target_velocity=self._velocity)
         self.targets_clamped += bool(self.state.target_clamped)
         tip = np.asarray(self.state.tip, dtype=float)
+        self.tracking.on_tick(now, tip, self.state.in_contact)
         self.max_excursion = max(self.max_excursion, math.dist(tip[:3], self.home[:3]))
         if self._settling and self._prev_tip is not None:
             if math.dist(tip[:3], self._prev_tip[:3]) / self.cfg.dt < 1e-3:
@@ -181,7 +227,8 @@ class SlaveCore:
         if not _finite(target):
             self.nonfinite_predictions += 1
             return self._hold_tip()
-        if self.cfg.feedforward == "model":
+        ff = self.cfg.feedforward
+        if ff == "model" or (ff == "auto" and self.world.state.in_contact):
             self._velocity = self._model_velocity(horizon, target) if horizon == now else np.zeros(4)
         return self.blender(now, target, last)
 
@@ -198,7 +245,7 @@ class SlaveCore:
         return v if _finite(v) else np.zeros(4)
 
     def _hold_tip(self):
-        if self.cfg.feedforward == "model":
+        if self.cfg.feedforward != "command":
             self._velocity = np.zeros(4)
         if self._frozen_target is None:
             self._frozen_target = np.array(self.world.state.tip, dtype=float)
@@ -224,7 +271,8 @@ class SlaveCore:
                        "safe_stopped_at_end": self.safe_stopped},
             "arm": {"home": self.home.tolist(),
                     "tip_end": None if self.state is None else list(map(float, self.state.tip)),
-                    "max_excursion_m": self.max_excursion},
+                    "max_excursion_m": self.max_excursion,
+                    "tracking": self.tracking.summary()},
             "pf": pf,
             "contact": {"ticks": self.contact_ticks, "max_force_n": self.max_force},
         }

@@ -276,10 +276,9 @@ class World:
         zd = zt            # below the table is a press (like beyond the wall): not clamped
         if zd > arm.q_max[2]:
             zd, clamped = arm.q_max[2], True
-        # --- command velocity
-        if target_velocity is not None:
-            vx, vy, vz = float(target_velocity[0]), float(target_velocity[1]), float(target_velocity[2])
-        elif self._last_cmd is None:
+        # --- command velocity: the command's own derivative is tracked every step (so a caller
+        # may switch between it and a given target_velocity without a stale window)
+        if self._last_cmd is None:
             vx = vy = vz = 0.0
             self._hist = [(xd, yd, zd)] * self._n_win
         else:
@@ -297,6 +296,8 @@ class World:
             v[1] += a * ((yd - oy) * inv - v[1])
             v[2] += a * ((zd - oz) * inv - v[2])
             vx, vy, vz = v
+        if target_velocity is not None:
+            vx, vy, vz = float(target_velocity[0]), float(target_velocity[1]), float(target_velocity[2])
         self._last_cmd = (xd, yd, zd)
 
         # --- planar Cartesian impedance through J^T
