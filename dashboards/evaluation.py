@@ -23,35 +23,57 @@ PAPER_WINDOW = (3.0, 3.5)
 
 
 class _Log:
-    """Append-only (t, value-row) log with amortised O(1) appends."""
+    """Append-only (t, value-row) log with amortised O(1) appends.
 
-    def __init__(self, dim: int, capacity: int = 1024):
+    Rows are gathered as Python floats and moved into the arrays ``chunk`` rows
+    at a time: one numpy call per chunk instead of one or more per row (a tick
+    logs a few rows of a few values, where numpy's per-call cost dominates).
+    """
+
+    def __init__(self, dim: int, capacity: int = 1024, chunk: int = 256):
+        self.dim = dim
+        self.chunk = chunk
         self.t = np.empty(capacity)
         self.v = np.empty((capacity, dim))
-        self.n = 0
+        self._n = 0                           # rows in the arrays
+        self._t: list[float] = []             # rows not yet in the arrays (values flat)
+        self._v: list[float] = []
+
+    @property
+    def n(self) -> int:
+        return self._n + len(self._t)
 
     def append(self, t: float, value) -> None:
-        if self.n == len(self.t):
-            self.t = np.resize(self.t, 2 * self.n)
-            self.v = np.resize(self.v, (2 * self.n, self.v.shape[1]))
-        self.t[self.n] = t
-        self.v[self.n] = value
-        self.n += 1
+        self.append_parts(t, (np.asarray(value, dtype=float).reshape(self.dim),))
 
-    def append_parts(self, t: float, parts, width: int) -> None:
-        """One row made of ``parts`` (each ``width`` wide), without concatenating them first."""
-        if self.n == len(self.t):
-            self.t = np.resize(self.t, 2 * self.n)
-            self.v = np.resize(self.v, (2 * self.n, self.v.shape[1]))
-        self.t[self.n] = t
-        row = self.v[self.n]
-        for k, part in enumerate(parts):
-            row[k * width:(k + 1) * width] = part
-        self.n += 1
+    def append_parts(self, t: float, parts) -> None:
+        """One row made of the 1-D arrays ``parts`` side by side."""
+        row = []
+        for part in parts:
+            row += part.tolist()
+        if len(row) != self.dim:
+            raise ValueError(f"a row of this log has {self.dim} values, got {len(row)}")
+        self._t.append(t)
+        self._v += row
+        if len(self._t) == self.chunk:
+            self._flush()
+
+    def _flush(self) -> None:
+        n, k = self._n, len(self._t)
+        if n + k > len(self.t):
+            cap = max(2 * len(self.t), n + k)
+            self.t = np.resize(self.t, cap)
+            self.v = np.resize(self.v, (cap, self.dim))
+        self.t[n:n + k] = self._t
+        self.v[n:n + k] = np.reshape(self._v, (k, self.dim))
+        self._n = n + k
+        self._t.clear()
+        self._v.clear()
 
     def arrays(self, cols: slice = slice(None)) -> tuple[np.ndarray, np.ndarray]:
-        order = np.argsort(self.t[: self.n], kind="stable")
-        return self.t[: self.n][order], self.v[: self.n, cols][order]
+        self._flush()
+        order = np.argsort(self.t[: self._n], kind="stable")
+        return self.t[: self._n][order], self.v[: self._n, cols][order]
 
 
 def _interp_rows(t_query: np.ndarray, t: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -85,20 +107,19 @@ class StreamEvaluator:
 
     def add_predictions(self, t: float, estimates: dict) -> None:
         """Every predictor's full-delay estimate made at tick ``t`` (a dict name -> value)."""
-        self.full.append_parts(t, (estimates[n] for n in self.names), self.dim)
+        self.full.append_parts(t, [estimates[n] for n in self.names])
 
     def add_one_steps(self, t_target: float, estimates: dict) -> None:
         """Every predictor's one-step estimate for the next sample time ``t_target``."""
-        self.one_step.append_parts(t_target, (estimates[n] for n in self.names), self.dim)
+        self.one_step.append_parts(t_target, [estimates[n] for n in self.names])
 
     def _cols(self, name: str) -> slice:
         k = self.names.index(name)
         return slice(k * self.dim, (k + 1) * self.dim)
 
-    def _score(self, log: _Log, cols: slice, t_true, v_true, window) -> dict | None:
-        if log.n < 2 or len(t_true) == 0:
+    def _score(self, t_pred, v_pred, t_true, v_true, window) -> dict | None:
+        if len(t_pred) < 2 or len(t_true) == 0:
             return None
-        t_pred, v_pred = log.arrays(cols)
         inside = (t_true >= t_pred[0]) & (t_true <= t_pred[-1])
         if window is not None:
             inside &= (t_true >= window[0]) & (t_true <= window[1])
@@ -118,15 +139,16 @@ class StreamEvaluator:
         group's figures are also lifted to the top level for the summary layout.
         """
         t_true, v_true = self.truth.arrays()
+        full, one_step = self.full.arrays(), self.one_step.arrays()     # sorted once for all predictors
         win = (origin + window[0], origin + window[1])
         result = {}
         for name in self.names:
             entry = {}
             cols = self._cols(name)
-            for mode, log, w in (("full", self.full, None),
-                                 ("one_step", self.one_step, None),
-                                 ("window", self.full, win)):
-                s = self._score(log, cols, t_true, v_true, w)
+            for mode, (t_pred, v_pred), w in (("full", full, None),
+                                              ("one_step", one_step, None),
+                                              ("window", full, win)):
+                s = self._score(t_pred, v_pred[:, cols], t_true, v_true, w)
                 entry[mode] = _flatten(s, next(iter(self.groups)))
             result[name] = entry
         return result

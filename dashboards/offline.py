@@ -82,6 +82,7 @@ def run(cfg: OfflineConfig) -> dict:
     duration = float(cfg.duration if cfg.duration is not None else sc.duration)
     dt = master.cfg.dt
     n_ticks = int(round(duration / dt))
+    master.operator.tabulate(dt)        # tick k evaluates the operator at k * dt - t0, t0 = 0: on the grid
     to_slave: list = []
     to_master: list = []
     seq = 0

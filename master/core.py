@@ -25,6 +25,7 @@ clamps the rest to its limits (7.9 N peak, 1.75 N continuous) and counts it
 """
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, field
 
@@ -36,6 +37,7 @@ from master.device import DeviceMap, HapticDevice
 from master.operator import Operator
 from predict.bank import finite as _finite
 from predict.bank import PredictorBank, component_seed, standard_specs, with_predictor as _with
+from predict.models import NoiseStream
 from slave.command import CommandReplica
 
 
@@ -49,35 +51,37 @@ DEFAULT_MODEL_PARAMS = {"force": {"side": (-1, 0, 0), "q": 1e6, "tau_v": 0.003},
 
 
 class PositionHistory:
-    """The master's own recent positions, to know u at a (past) force sample time."""
+    """The master's own recent positions, to know u at a (past) force sample time.
+
+    Python lists, not arrays: ``bisect`` and float arithmetic on rows of 3 cost a
+    fraction of numpy's per-call overhead (this runs once per tick and per sample).
+    """
 
     def __init__(self, dim: int = 3, keep: int = 4096):
+        self.dim = dim
         self.keep = keep
-        self.t = np.empty(2 * keep)
-        self.v = np.empty((2 * keep, dim))
-        self.n = 0
+        self.t: list[float] = []
+        self.v: list[list[float]] = []
 
     def append(self, t: float, value) -> None:
-        if self.n == len(self.t):               # keep the newest half, contiguous
-            self.t[: self.keep] = self.t[self.keep:]
-            self.v[: self.keep] = self.v[self.keep:]
-            self.n = self.keep
-        self.t[self.n] = t
-        self.v[self.n] = value
-        self.n += 1
+        if len(self.t) == 2 * self.keep:        # keep the newest half
+            del self.t[: self.keep], self.v[: self.keep]
+        self.t.append(float(t))
+        self.v.append(np.asarray(value, dtype=float).reshape(self.dim).tolist())
 
     def at(self, t: float) -> np.ndarray:
-        """Linear interpolation at ``t``, clamped to the oldest/newest entry."""
-        n = self.n
+        """Linear interpolation at ``t``, clamped to the oldest/newest entry (zeros while empty)."""
         ts = self.t
-        if t >= ts[n - 1]:
-            return self.v[n - 1].copy()
-        i = int(ts[:n].searchsorted(t))
+        if not ts:
+            return np.zeros(self.dim)
+        if t >= ts[-1]:
+            return np.array(self.v[-1])
+        i = bisect.bisect_left(ts, t)
         if i <= 0:
-            return self.v[0].copy()
+            return np.array(self.v[0])
         t0, t1 = ts[i - 1], ts[i]
         w = (t - t0) / (t1 - t0)
-        return self.v[i - 1] + w * (self.v[i] - self.v[i - 1])
+        return np.array([a + w * (b - a) for a, b in zip(self.v[i - 1], self.v[i])])
 
 
 class ForwardDelay:
@@ -165,6 +169,7 @@ class MasterCore:
             raise ValueError(f"unknown predictor {cfg.predictor!r}; choose from {self.bank.names}")
         self.evaluator = StreamEvaluator(self.bank.names, dim=3, groups=FORCE_GROUPS)
         self.noise_rng = np.random.default_rng(component_seed(cfg.seed, "master.motion_noise"))
+        self._motion_noise = None if cfg.motion_noise is None else NoiseStream(cfg.motion_noise, self.noise_rng, 4)
         if cfg.contact_input not in ("command", "position"):
             raise ValueError(f"contact_input must be 'command' or 'position', got {cfg.contact_input!r}")
         self.replica = CommandReplica(cfg.command_blend, model_params=cfg.model_params.get("motion"),
@@ -253,7 +258,7 @@ class MasterCore:
         if now >= self.next_motion:
             sent = self.pose
             if self.cfg.motion_noise is not None:
-                sent = self.pose + self.cfg.motion_noise.sample(self.noise_rng, 4)
+                sent = self.pose + self._motion_noise.next()
             motion = (sent, self.pose.copy())
             self.replica.sent(now, sent)
             self.motion_seq += 1

@@ -40,6 +40,24 @@ THERMAL_TAU = 10.0                # s, thermal time constant (assumed)
 SERVO_RATE = 1000.0               # Hz, force rendering rate
 
 
+_F64 = np.dtype(np.float64)
+
+
+def _floats(x, n: int, what: str) -> list:
+    """``x`` (n numbers) as a list of n floats, or a ValueError naming ``what``."""
+    if type(x) is np.ndarray and x.shape == (n,) and x.dtype == _F64:
+        return x.tolist()                     # the per-tick case, without a conversion
+    a = np.asarray(x, dtype=float).reshape(-1)
+    if a.shape != (n,):
+        raise ValueError(f"{what} must have {n} components, got {a.shape}")
+    return a.tolist()
+
+
+def _rint(v: float) -> float:
+    """numpy.rint of one float: ties to even and the sign kept (also of a zero result)."""
+    return math.copysign(round(v), v) if math.isfinite(v) else v
+
+
 class HapticDevice:
     """PHANTOM Desktop class device: clamp, quantise, render forces with limits.
 
@@ -67,43 +85,50 @@ class HapticDevice:
         self.lo = np.array([-half_range] * 3 + [-math.pi])
         self.hi = np.array([half_range] * 3 + [math.pi])
         self._lo, self._hi = self.lo.tolist(), self.hi.tolist()
-        self._res = np.array([self.resolution] * 3 + [self.roll_resolution])
-        self._inv = 1.0 / np.where(self._res > 0, self._res, 1.0)
-        self._all_res = bool((self._res > 0).all())
+        self._res = [self.resolution] * 3 + [self.roll_resolution]
+        self._inv = [1.0 / r if r > 0 else 1.0 for r in self._res]
         self.reset()
 
     def reset(self) -> None:
         self.heat = 0.0                       # EWMA of |F|^2 (N^2)
-        self.last_position = np.zeros(4)
+        self._last = [0.0] * 4                # the last good pose (floats, see clamp())
         self.last_force = np.zeros(3)
         self.counters = {"clamped": 0, "nonfinite_position": 0, "nonfinite_force": 0,
                          "peak_limited": 0, "thermal_limited": 0, "rendered": 0}
 
     # ------------------------------------------------------------------ position
+    # Poses are handled as lists of 4 floats inside: numpy's per-call cost dominates at (4,).
+    @property
+    def last_position(self) -> np.ndarray:
+        """The last good (finite, clamped) pose."""
+        return np.array(self._last)
+
     def clamp(self, pos) -> np.ndarray:
         """Clamp a pose (x, y, z, roll) to the workspace. Non-finite -> last good pose."""
-        p = np.array(pos, dtype=float).reshape(4)
-        x = p.tolist()
-        if not math.isfinite(x[0] + x[1] + x[2] + x[3]):
-            self.counters["nonfinite_position"] += 1
-            return self.last_position.copy()
-        c = [min(max(v, lo), hi) for v, lo, hi in zip(x, self._lo, self._hi)]
-        if c != x:
-            self.counters["clamped"] += 1
-            p = np.array(c)
-        self.last_position = p
-        return p.copy()
+        return np.array(self._clamp(_floats(pos, 4, "HapticDevice.clamp: pos")))
 
     def quantise(self, pos) -> np.ndarray:
         """Round to the encoder resolution (0.023 mm; roll 2 pi / 4096)."""
-        p = np.array(pos, dtype=float).reshape(4)
-        if self._all_res:
-            return np.rint(p * self._inv) * self._res
-        return np.where(self._res > 0, np.rint(p * self._inv) * self._res, p)
+        return np.array(self._quantise(_floats(pos, 4, "HapticDevice.quantise: pos")))
 
     def read(self, pos) -> np.ndarray:
         """What the device's encoders report for a hand pose: clamp, then quantise."""
-        return self.quantise(self.clamp(pos))
+        return np.array(self._quantise(self._clamp(_floats(pos, 4, "HapticDevice.read: pos"))))
+
+    def _clamp(self, x: list) -> list:
+        """clamp() on a list of floats; keeps last_position and the counters (do not change the list)."""
+        if not math.isfinite(x[0] + x[1] + x[2] + x[3]):
+            self.counters["nonfinite_position"] += 1
+            return self._last
+        c = [lo if v < lo else hi if v > hi else v for v, lo, hi in zip(x, self._lo, self._hi)]
+        if c != x:
+            self.counters["clamped"] += 1
+        self._last = c
+        return c
+
+    def _quantise(self, x: list) -> list:
+        """quantise() on a list of floats (a zero resolution leaves that axis as it is)."""
+        return [_rint(v * inv) * res if res > 0 else v for v, inv, res in zip(x, self._inv, self._res)]
 
     # ------------------------------------------------------------------ force
     @property
@@ -118,15 +143,12 @@ class HapticDevice:
         """
         if not (dt > 0 and math.isfinite(dt)):
             raise ValueError(f"HapticDevice.render: dt must be a finite number > 0 s, got {dt}")
-        f = np.array(force, dtype=float).reshape(-1)
-        if f.shape != (3,):
-            raise ValueError(f"HapticDevice.render: force must have 3 components (N), got {f.shape}")
+        x, y, z = _floats(force, 3, "HapticDevice.render: force (N)")    # float math: see clamp()
         self.counters["rendered"] += 1
-        mag = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
+        mag = math.sqrt(x * x + y * y + z * z)
         if not math.isfinite(mag):
             self.counters["nonfinite_force"] += 1
-            f = np.zeros(3)
-            mag = 0.0
+            x = y = z = mag = 0.0
         a = -math.expm1(-dt / self.thermal_tau)
         fc2 = self.continuous_force ** 2
         # largest |F| keeping the heat at or below fc^2 after this tick
@@ -137,10 +159,11 @@ class HapticDevice:
                 self.counters["peak_limited"] += 1
             else:
                 self.counters["thermal_limited"] += 1
-            f = f * (limit / mag)
+            k = limit / mag
+            x, y, z = x * k, y * k, z * k
             mag = limit
         self.heat = (1.0 - a) * self.heat + a * mag * mag
-        self.last_force = f
+        self.last_force = f = np.array([x, y, z])
         return f
 
 

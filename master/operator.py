@@ -23,7 +23,7 @@ from __future__ import annotations
 import bisect
 import csv
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -87,20 +87,35 @@ class MinimumJerkPath:
         self.p1 = np.array(p1s)
         self.end_time = t
         self.D = self.p1 - self.p0
-        self._t0_list = self.t0.tolist()
+        # per-tick evaluation works on floats: numpy's per-call cost dominates at (4,)
+        self._t0_list, self._T_list = self.t0.tolist(), self.T.tolist()
+        self._p0_list, self._D_list = self.p0.tolist(), self.D.tolist()
 
-    def _evaluate_scalar(self, t: float):
+    def _locate(self, t: float) -> tuple[int, float]:
+        """(segment, normalised time u in [0, 1]) at one time; segment -1 before the first."""
         i = bisect.bisect_right(self._t0_list, t) - 1
         if i < 0:
-            z = np.zeros(4)
-            return self.start.copy(), z, z.copy()
-        T = float(self.T[i])
-        u = min(max((t - self._t0_list[i]) / T, 0.0), 1.0)
+            return i, 0.0
+        return i, min(max((t - self._t0_list[i]) / self._T_list[i], 0.0), 1.0)
+
+    def _pose(self, i: int, u: float) -> list[float]:
+        """The pose (4 floats) on segment ``i`` at normalised time ``u`` (from :meth:`_locate`)."""
+        if i < 0:
+            return self.start.tolist()
         s = u * u * u * (10.0 + u * (-15.0 + 6.0 * u))
+        return [p + d * s for p, d in zip(self._p0_list[i], self._D_list[i])]
+
+    def _evaluate_scalar(self, t: float):
+        i, u = self._locate(t)
+        pos = np.array(self._pose(i, u))
+        if i < 0:
+            z = np.zeros(4)
+            return pos, z, z.copy()
+        T = self._T_list[i]
         ds = 30.0 * u * u * (1.0 - u) ** 2
         dds = 60.0 * u * (1.0 + u * (-3.0 + 2.0 * u))
         D = self.D[i]
-        return self.p0[i] + D * s, D * (ds / T), D * (dds / (T * T))
+        return pos, D * (ds / T), D * (dds / (T * T))
 
     @property
     def arrival_times(self) -> np.ndarray:
@@ -132,6 +147,9 @@ class MinimumJerkPath:
         return pos, vel, acc
 
     def position(self, t):
+        """Position only: (4,) for a scalar, (n, 4) for an array."""
+        if isinstance(t, (float, int)):
+            return np.array(self._pose(*self._locate(float(t))))
         return self.evaluate(t)[0]
 
 
@@ -328,6 +346,8 @@ class Operator:
     hand: HandImpedance | None
     duration: float
     seed: int = 0
+    #: (dt, block, first k of the tabulated block, its rows) after tabulate(); see there
+    _table: tuple | None = field(default=None, init=False, repr=False, compare=False)
 
     @classmethod
     def from_scenario(cls, sc: Scenario, seed: int | None = None) -> "Operator":
@@ -346,7 +366,7 @@ class Operator:
 
     def intended(self, t):
         """The intended (tremor-free) pose at ``t``: (4,) or (n, 4)."""
-        return self.path.evaluate(t)[0]
+        return self.path.position(t)
 
     def velocity(self, t):
         return self.path.evaluate(t)[1]
@@ -361,7 +381,39 @@ class Operator:
 
     def position(self, t):
         """Hand pose without interaction: intended(t) + tremor(t). (4,) or (n, 4)."""
+        if self._table is not None and isinstance(t, (float, int)):
+            row = self._tabulated(t)
+            if row is not None:
+                return row
         return self.intended(t) + self.tremor_offset(t)
+
+    def tabulate(self, dt: float, block: int = 1024) -> None:
+        """Serve position(t) at the times t = k dt (k = 0, 1, ...) from blocks of ``block``
+        times evaluated at once by the array path.
+
+        A loop ticking on that grid (the offline driver) then pays one vectorised
+        evaluation per block instead of a dozen numpy calls on (4,) arrays per tick. The
+        array path does the same arithmetic element by element, so the values are the
+        same; any other time is evaluated as before.
+        """
+        if not (dt > 0 and math.isfinite(dt)) or int(block) < 1:
+            raise ValueError(f"Operator.tabulate: need dt > 0 s and block >= 1, got {dt}, {block}")
+        self._table = (float(dt), int(block), 0, None)
+
+    def _tabulated(self, t: float) -> np.ndarray | None:
+        """position(t) from the table when t is on its grid, else None."""
+        dt, block, k0, rows = self._table
+        x = t / dt
+        if not math.isfinite(x):
+            return None
+        k = round(x)
+        if k < 0 or k * dt != t:
+            return None
+        if rows is None or not k0 <= k < k0 + block:
+            k0 = k - k % block
+            rows = self.position(np.arange(k0, k0 + block) * dt)
+            self._table = (dt, block, k0, rows)
+        return rows[k - k0].copy()
 
     def step(self, t: float, dt: float, external_force=None) -> np.ndarray:
         """Hand pose at ``t`` for the loop: with a hand impedance the force the device

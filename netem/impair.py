@@ -15,7 +15,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path as FsPath
 
 import numpy as np
-from scipy.special import ndtr, ndtri
+from scipy.special import gammaincinv, ndtr, ndtri
 
 from netem.tables import TABLES, table_quantile
 
@@ -247,13 +247,13 @@ def _exact_quantile(d: DelaySpec, u: np.ndarray) -> np.ndarray:
     elif d.dist in TABLES:
         v = d.mean + d.jitter * table_quantile(d.dist, u)
     elif d.dist == "gamma":
-        from scipy import stats          # lazy: scipy.stats costs ~1.5 s to import
+        # the quantiles as scipy.stats computes them (gamma.ppf = gammaincinv, lognorm.ppf =
+        # scale exp(s ndtri)), bit for bit, without importing scipy.stats (~0.7-1.5 s)
         theta = d.jitter / math.sqrt(d.shape)
-        v = d.mean - d.shape * theta + stats.gamma.ppf(u, d.shape, scale=theta)
+        v = d.mean - d.shape * theta + gammaincinv(d.shape, u) * theta
     else:  # lognormal
-        from scipy import stats
         s2 = math.log1p((d.jitter / d.mean) ** 2)
-        v = stats.lognorm.ppf(u, math.sqrt(s2), scale=d.mean * math.exp(-s2 / 2))
+        v = d.mean * math.exp(-s2 / 2) * np.exp(math.sqrt(s2) * ndtri(u))
     return np.maximum(v, 0.0)
 
 

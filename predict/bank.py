@@ -75,6 +75,9 @@ class PredictorBank:
                 kwargs = {"particles": particles, **kwargs}
             self.predictors[name] = make(spec.kind, model=spec.model, dim=dim,
                                          seed=component_seed(seed, name), **kwargs)
+        # (name, predictor, takes u) once: the per-sample loops then do no lookups
+        self._members = [(name, p, self.specs[name].uses_input) for name, p in self.predictors.items()]
+        self._any_input = any(uses_input for _, _, uses_input in self._members)
         self.accepted = 0
         self.ignored = 0
 
@@ -84,13 +87,19 @@ class PredictorBank:
 
     @property
     def last_sample_time(self) -> float | None:
-        return next(iter(self.predictors.values())).last_sample_time
+        return self._members[0][1].last_sample_time
 
     def observe(self, t: float, value, u=None) -> bool:
         """Feed one sample (sample time ``t``) to every predictor; False if it was too old."""
-        ok = False
-        for name, p in self.predictors.items():
-            ok |= bool(p.observe(t, value, u=u if self.specs[name].uses_input else None))
+        checked = self._members[0][1]._checked(t, value, u if self._any_input else None)   # once for all
+        if checked is None:     # non-finite: each predictor counts it, or takes it if it ignores u
+            ok = any([p.observe(t, value, u if uses_input else None) for _, p, uses_input in self._members])
+        else:
+            tt, y, uu = checked
+            ok = False
+            for _, p, uses_input in self._members:
+                if p._observe_checked(tt, y, uu if uses_input else None):
+                    ok = True
         if ok:
             self.accepted += 1
         else:
@@ -98,8 +107,7 @@ class PredictorBank:
         return ok
 
     def predict_all(self, t: float, u=None) -> dict[str, np.ndarray]:
-        return {name: p.predict(t, u=u if self.specs[name].uses_input else None)
-                for name, p in self.predictors.items()}
+        return {name: p.predict(t, u if uses_input else None) for name, p, uses_input in self._members}
 
     def reset(self) -> None:
         for p in self.predictors.values():

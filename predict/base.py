@@ -42,14 +42,27 @@ class Predictor:
 
     def observe(self, sample_time: float, value, u=None) -> bool:
         """Feed one sample stamped with its sampling time; False if ignored (old/duplicate/non-finite)."""
+        checked = self._checked(sample_time, value, u)
+        if checked is None:
+            self._counts["nonfinite"] += 1
+            return False
+        return self._observe_checked(*checked)
+
+    def _checked(self, sample_time, value, u):
+        """(t, y, u) converted for the filter, or None if any is non-finite.
+
+        Split from observe() so a bank checks a sample once for all its predictors."""
         t = float(sample_time)
         y = self._vec(value, "value")
         uu = None if u is None else self._vec(u, "u")
         # sum() of the few values is finite iff all are (overflow of finite values falls back to the exact test)
-        if not (math.isfinite(t) and (_isfinite(sum(y.tolist())) or all(map(_isfinite, y.tolist())))
+        if not (_isfinite(t) and (_isfinite(sum(y.tolist())) or all(map(_isfinite, y.tolist())))
                 and (uu is None or _isfinite(sum(uu.tolist())) or all(map(_isfinite, uu.tolist())))):
-            self._counts["nonfinite"] += 1
-            return False
+            return None
+        return t, y, uu
+
+    def _observe_checked(self, t: float, y: np.ndarray, uu) -> bool:
+        """observe() of a sample that passed _checked()."""
         last = self.last_sample_time
         if last is not None and t <= last:
             self._counts["duplicates" if t == last else "out_of_order"] += 1

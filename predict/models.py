@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from . import _kernels as K
 
-__all__ = ["GaussianNoise", "GammaNoise", "Model", "MotionModel", "ForceModel", "ContactModel",
+__all__ = ["GaussianNoise", "GammaNoise", "NoiseStream", "Model", "MotionModel", "ForceModel", "ContactModel",
            "make_model", "MODELS"]
 
 
@@ -112,6 +112,33 @@ class GammaNoise:
         a = n * self.shape
         lc = a * math.log(self.scale) + math.lgamma(a) if a > 0 else 0.0
         return np.array([1.0, a, self.scale, n * self.offset, lc])
+
+
+class NoiseStream:
+    """``law.sample(rng, dim)`` once per call, drawn ``block`` rows at a time.
+
+    A Generator produces variates sequentially, so a (block, dim) draw holds the
+    same values as block draws of dim (tests check it for both laws): the stream
+    is the per-tick draw, without numpy's per-call cost on every tick. The rows
+    it returns are read-only views.
+    """
+
+    def __init__(self, law, rng: np.random.Generator, dim: int, block: int = 1024):
+        for name, v in (("dim", dim), ("block", block)):
+            if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= 1):
+                raise ValueError(f"NoiseStream {name} must be a positive integer, got {v!r}")
+        self.law, self.rng, self.dim, self.block = law, rng, int(dim), int(block)
+        self._rows = np.empty((0, self.dim))
+        self._i = 0
+
+    def next(self) -> np.ndarray:
+        """The next ``dim`` values of the stream, shape (dim,)."""
+        if self._i == len(self._rows):
+            self._rows = np.asarray(self.law.sample(self.rng, (self.block, self.dim)), dtype=float)
+            self._rows.flags.writeable = False
+            self._i = 0
+        self._i += 1
+        return self._rows[self._i - 1]
 
 
 def _noise(law, default_sigma: float):

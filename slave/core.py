@@ -33,6 +33,7 @@ from dashboards.evaluation import StreamEvaluator
 from dashboards.live import duration_stats as _stats
 from predict.bank import finite as _finite
 from predict.bank import PredictorBank, component_seed, standard_specs, with_predictor as _with
+from predict.models import NoiseStream
 from slave.command import MOTION_MODEL_PARAMS, CommandBlender
 from slave.world import World
 
@@ -122,6 +123,7 @@ class SlaveCore:
         self.evaluator = StreamEvaluator(self.bank.names, dim=4, groups=MOTION_GROUPS)
         self.tracking = TipTracking()
         self.noise_rng = np.random.default_rng(component_seed(cfg.seed, "slave.force_noise"))
+        self._force_noise = None if cfg.force_noise is None else NoiseStream(cfg.force_noise, self.noise_rng, 3)
         self.last_arrival: float | None = None
         self.origin: float | None = None     # sample time of the first motion sample (run time 0)
         self.safe_stopped = False
@@ -195,7 +197,7 @@ class SlaveCore:
         self.max_force = max(self.max_force, math.hypot(*f_true))
         f_sent = f_true
         if self.cfg.force_noise is not None:
-            f_sent = f_true + self.cfg.force_noise.sample(self.noise_rng, 3)
+            f_sent = f_true + self._force_noise.next()
         return f_sent, f_true, self.state
 
     def _target(self, now: float):

@@ -240,3 +240,20 @@ def test_operator_with_hand_pushed_back_by_the_wall(tmp_path):
     dev = pos - op.position(t_end)
     assert dev[0] == pytest.approx(-3.0 / 400.0, abs=3e-4)
     assert abs(dev[1]) < 1e-3
+
+
+@pytest.mark.parametrize("seed", [0, 7, 123])
+def test_tabulated_positions_equal_the_per_tick_ones_exactly(seed):
+    """The offline driver's block evaluation (Operator.tabulate) must not change a single bit."""
+    from master.scenario import load_scenario
+    sc = load_scenario("lee2010")
+    plain = Operator.from_scenario(sc, seed=seed)
+    fast = Operator.from_scenario(sc, seed=seed)
+    fast.tabulate(1e-3, block=97)                  # a block that does not divide the run
+    for k in list(range(0, 5000, 7)) + [4999, 5000]:
+        t = k * 1e-3
+        np.testing.assert_array_equal(fast.position(t), plain.position(t))
+    off_grid = 1.2345678
+    np.testing.assert_array_equal(fast.position(off_grid), plain.position(off_grid))
+    with pytest.raises(ValueError, match="tabulate"):
+        fast.tabulate(0.0)

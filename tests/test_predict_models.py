@@ -6,7 +6,7 @@ import pytest
 from scipy import stats
 
 import predict
-from predict.models import ContactModel, ForceModel, GammaNoise, GaussianNoise, MotionModel
+from predict.models import ContactModel, ForceModel, GammaNoise, GaussianNoise, MotionModel, NoiseStream
 
 
 def test_gamma_noise_centred_and_literal_moments():
@@ -41,6 +41,26 @@ def test_logpdf_normalised_and_zero_below_support():
 def test_noise_rejects_bad_parameters(bad):
     with pytest.raises(ValueError, match="must be > 0"):
         GammaNoise(**bad)
+
+
+@pytest.mark.parametrize("law", [GammaNoise(2.0, 0.33333), GammaNoise(0.5, 2.0, centred=False), GaussianNoise(0.7)])
+@pytest.mark.parametrize("block", [1, 7, 1024])
+def test_noise_stream_equals_per_call_draws(law, block):
+    """Drawn in blocks, the stream gives exactly the values of one law.sample(rng, dim) per call."""
+    stream = NoiseStream(law, np.random.default_rng(5), 3, block=block)
+    rng = np.random.default_rng(5)
+    for _ in range(2500):
+        got = stream.next()
+        assert got.shape == (3,)
+        np.testing.assert_array_equal(got, law.sample(rng, 3))
+
+
+@pytest.mark.parametrize("bad", [0, -3, 2.5, True, "3", None])
+def test_noise_stream_rejects_bad_sizes(bad):
+    with pytest.raises(ValueError, match="dim"):
+        NoiseStream(GaussianNoise(1.0), np.random.default_rng(0), bad)
+    with pytest.raises(ValueError, match="block"):
+        NoiseStream(GaussianNoise(1.0), np.random.default_rng(0), 3, block=bad)
 
 
 @pytest.mark.parametrize("tau_v", [None, 0.003, 0.05])
