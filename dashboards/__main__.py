@@ -1,4 +1,4 @@
-"""python -m dashboards {record,snapshot,demo,experiment} ...
+"""python -m dashboards {record,snapshot,demo,experiment,proxy,offline} ...
 
 ``record`` and ``snapshot`` live here; ``demo`` and ``experiment`` dispatch
 lazily to ``dashboards.demo:main(argv)`` and ``dashboards.experiments:main(argv)``.
@@ -16,11 +16,13 @@ commands:
   snapshot    render a .rrd to a PNG without a display
   demo        run netem, slave, master and the recorder on loopback
   experiment  reproduce the paper's experiments (table2, pf-vs-ekf)
+  offline     one run of the offline driver (simulated time), or its speed benchmark (--bench N)
   proxy       the netem proxy (python -m netem options) publishing its delays to Zenoh
 
 python -m dashboards <command> --help for the options of one command."""
 
-_LAZY = {"demo": "dashboards.demo", "experiment": "dashboards.experiments", "proxy": "dashboards.proxy"}
+_LAZY = {"demo": "dashboards.demo", "experiment": "dashboards.experiments", "proxy": "dashboards.proxy",
+         "offline": "dashboards.offline"}
 
 
 def _lazy(command: str, argv: list[str]) -> int:

@@ -131,3 +131,78 @@ def run(cfg: OfflineConfig) -> dict:
         result["series"] = {"master": master.evaluator.series(), "slave": slave.evaluator.series(),
                             "delay_up": np.asarray(delays["up"]), "delay_down": np.asarray(delays["down"])}
     return result
+
+
+# ----------------------------------------------------------------------------- CLI
+
+EXAMPLES = """examples:
+  python -m dashboards offline --seed 3 --summary-json run.json      # one run, its figures
+  python -m dashboards offline --up "delay 20ms 2ms" --down "delay 100ms 5ms"
+  python -m dashboards offline --bench 3     # the speed benchmark: first run, then warm runs (median)
+"""
+
+
+def parse_args(argv):
+    import argparse
+    from dashboards import shell
+    p = argparse.ArgumentParser(prog="python -m dashboards offline", description=__doc__, epilog=EXAMPLES,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--scenario", default="lee2010", help="scenario name or TOML path (default lee2010)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--particles", type=shell.particles_arg, default=200)
+    p.add_argument("--duration", type=shell.positive_float, default=None, help="seconds (default: the scenario's)")
+    p.add_argument("--preset", default="lee2010", help="netem preset for both directions (default lee2010)")
+    p.add_argument("--up", help="netem spec master -> slave (overrides --preset), e.g. 'delay 20ms 2ms'")
+    p.add_argument("--down", help="netem spec slave -> master (overrides --preset)")
+    p.add_argument("--no-noise", action="store_true", help="turn the scenario's sensor noise off")
+    p.add_argument("--summary-json", metavar="FILE", help="write the whole result here")
+    p.add_argument("--bench", type=int, default=0, metavar="N",
+                   help="time one first run and N warm runs (seeds seed+1 ... seed+N) and print the figures")
+    a = p.parse_args(argv)
+    if a.bench < 0:
+        p.error("--bench must be >= 0")
+    return a
+
+
+def _config(a, seed: int) -> OfflineConfig:
+    preset = None if (a.up or a.down) else a.preset
+    return OfflineConfig(scenario=a.scenario, seed=seed, particles=a.particles, duration=a.duration,
+                         preset=preset, up=a.up, down=a.down, noise=not a.no_noise)
+
+
+def _headline(r: dict) -> str:
+    m, s = r["master"]["predictors"], r["slave"]["predictors"]
+    tr = r["slave"]["arm"]["tracking"]
+    return (f"{r['scenario']} seed {r['seed']}, {r['duration_s']:g} s simulated in {r['wall_time_s']:.2f} s: "
+            f"motion RMSE pf {s['pf']['full']['rmse'] * 1e3:.2f} mm (hold {s['hold']['full']['rmse'] * 1e3:.2f}); "
+            f"force RMSE pf_contact {m['pf_contact']['full']['rmse']:.3f} N (hold {m['hold']['full']['rmse']:.3f}); "
+            f"tip vs hand in free space {tr['free_rmse_m'] * 1e3:.1f} mm")
+
+
+def run_cli(argv=None) -> int:
+    import statistics
+    from dashboards import shell
+    a = parse_args(argv)
+    shell.load_scenario(a.scenario)                # a bad name is one line, exit 2
+    try:
+        make_paths(preset=None if (a.up or a.down) else a.preset, up=a.up, down=a.down, seed=0)
+    except (ValueError, KeyError) as exc:
+        raise shell.UsageError(str(exc)) from None
+    r = run(_config(a, a.seed))
+    print(_headline(r))
+    if a.bench:
+        warm = []
+        for k in range(1, a.bench + 1):
+            w = run(_config(a, a.seed + k))
+            warm.append(w["wall_time_s"])
+        print(f"bench: first run (imports done, numba caches loading) {r['wall_time_s']:.3f} s; "
+              f"warm median {statistics.median(warm):.3f} s over {a.bench} "
+              f"({', '.join(f'{x:.3f}' for x in warm)}); target <= 2 s for 5 s of lee2010")
+        r["bench"] = {"first_s": r["wall_time_s"], "warm_s": warm, "warm_median_s": statistics.median(warm)}
+    shell.write_json(a.summary_json, r)
+    return 0
+
+
+def main(argv=None) -> int:
+    from dashboards import shell
+    return shell.main_guard(run_cli, argv)

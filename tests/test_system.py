@@ -135,6 +135,16 @@ def test_experiment_tiny_sweep_writes_report(tmp_path):
     assert "| 100 |" in (out / "report.md").read_text()
 
 
+def test_offline_cli_writes_the_run_it_prints(tmp_path):
+    out = tmp_path / "run.json"
+    p = subprocess.run([sys.executable, "-m", "dashboards", "offline", "--seed", "2", "--duration", "1.5",
+                        "--summary-json", str(out)], capture_output=True, text=True, timeout=120, env=ENV)
+    assert p.returncode == 0, p.stderr
+    r = json.loads(out.read_text())
+    assert r["mode"] == "offline" and r["seed"] == 2 and r["duration_s"] == 1.5
+    assert f"pf_contact {r['master']['predictors']['pf_contact']['full']['rmse']:.3f} N" in p.stdout
+
+
 @pytest.mark.parametrize("argv", [
     ["slave", "--listen", "nonsense"],
     ["slave", "--listen", "127.0.0.1:99999"],
@@ -142,6 +152,9 @@ def test_experiment_tiny_sweep_writes_report(tmp_path):
     ["master", "--connect", "127.0.0.1:9", "--scenario", "no-such-scenario"],
     ["dashboards", "demo", "--duration", "-1"],
     ["dashboards", "experiment", "table2", "--seeds", "0"],
+    ["dashboards", "offline", "--scenario", "no-such-scenario"],
+    ["dashboards", "offline", "--up", "delay banana"],
+    ["dashboards", "offline", "--bench", "-1"],
 ])
 def test_bad_arguments_exit_2_with_one_line(argv):
     p = subprocess.run([sys.executable, "-m", *argv], capture_output=True, text=True, timeout=60, env=ENV)
