@@ -87,6 +87,9 @@ def parse_args(argv):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-record", action="store_true", help="skip the Zenoh recorder and the .rrd")
     p.add_argument("--snapshot", action="store_true", help="also render session.png from the recording")
+    p.add_argument("--clock-sync", choices=["echo", "local"], default="echo",
+                   help="master and slave: estimate each other's clock offset from the link's echoes (echo, "
+                        "default, as between hosts) or trust the shared clock of this machine (local)")
     p.add_argument("--no-realtime", dest="realtime", action="store_false",
                    help="do not ask for SCHED_FIFO (by default proxy, slave and master ask for it and say "
                         "in their logs when it is not permitted; it cuts loop p99 from ~1 ms to tens of µs)")
@@ -121,7 +124,7 @@ def run(argv=None) -> int:
     py = sys.executable
     slave_port, proxy_port = free_port(), free_port()
     common = ["--seed", str(args.seed), "--particles", str(args.particles), "--scenario", args.scenario,
-              "--run", run_id, *(["--realtime"] if args.realtime else [])]
+              "--run", run_id, "--clock-sync", args.clock_sync, *(["--realtime"] if args.realtime else [])]
     procs: list[Proc] = []
     print(f"telepredict demo → {out}", flush=True)
     try:

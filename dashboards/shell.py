@@ -93,6 +93,10 @@ def add_common_args(p: argparse.ArgumentParser, default_predictor: str, predicto
     p.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT",
                    help="Zenoh endpoint to connect to (repeatable), e.g. tcp/10.0.0.2:7447 for a zenohd router")
     p.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT", help="Zenoh endpoint to listen on")
+    p.add_argument("--clock-sync", choices=["echo", "local"], default="echo",
+                   help="how sample times reach our clock: estimate the peer's clock offset from the "
+                        "link's echoes (echo, default; assumes symmetric paths) or trust that the clocks "
+                        "already agree (local: one host or PTP; no offset error)")
     p.add_argument("--clock-offset", type=float, default=0.0, metavar="S",
                    help="add S seconds to this process's clock (to test unsynchronised hosts)")
     p.add_argument("--no-noise", action="store_true", help="turn the scenario's sensor noise off")

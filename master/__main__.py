@@ -52,7 +52,8 @@ def run(argv=None) -> int:
     rcvbuf = enlarge_rcvbuf(sock)         # a burst is counted by the link, not dropped by the kernel
     # echoes arrive with every force datagram (1 kHz): 4096 of them span ~4 s, enough for the
     # min-RTT filter to find a symmetric exchange (docs/link.md)
-    link = Link(sock, peer=(host, port), key=key, clock_ns=clock, sync_window=4096)
+    link = Link(sock, peer=(host, port), key=key, clock_ns=clock, sync_window=4096,
+                clock_sync=args.clock_sync)
     duration = args.duration if args.duration is not None else float(sc.duration)
     if duration > sc.duration:                       # the operator's path is unrolled to sc.duration
         sc = dataclasses.replace(sc, duration=duration)

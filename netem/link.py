@@ -91,6 +91,9 @@ class Link:
     window: replay window in sequence numbers.
     repair_after_s: silence of the paired peer after which a new session is accepted.
     sync_window: number of echo samples the RTT min-filter looks at.
+    clock_sync: "echo" (estimate the peer's clock offset from the echo fields, NTP-style) or
+        "local" (the clocks already agree -- one host, or PTP-disciplined hosts: the offset
+        stays 0, RTT and forward delay are still measured; docs/link.md).
     max_batch: most datagrams one ``receive()`` reads (bounds the call under flood).
     max_jump: a sequence number more than this ahead of the highest seen is rejected
         ('jump') unless the peer was silent for repair_after_s (then it resynchronises);
@@ -101,11 +104,14 @@ class Link:
     def __init__(self, sock: socket.socket, peer=None, key: bytes | None = None,
                  clock_ns: Callable[[], int] = time.monotonic_ns, session: int | None = None, *,
                  window: int = 1024, repair_after_s: float = 0.5, sync_window: int = 128,
-                 max_batch: int = 4096, max_jump: int = 1 << 16):
+                 max_batch: int = 4096, max_jump: int = 1 << 16, clock_sync: str = "echo"):
         if window < 1:
             raise ValueError(f"window={window}: the replay window must be >= 1 sequence number")
         if sync_window < 1:
             raise ValueError(f"sync_window={sync_window}: must be >= 1 sample")
+        if clock_sync not in ("echo", "local"):
+            raise ValueError(f"clock_sync={clock_sync!r}: must be 'echo' or 'local'")
+        self.clock_sync = clock_sync
         sock.setblocking(False)
         self.sock = sock
         self._tagger = Tagger(key) if key is not None else None
@@ -409,7 +415,7 @@ class Link:
         elif evicted == best:
             best = min(dq)
         self._best = best
-        self.rtt_ns, self.offset_ns = best
+        self.rtt_ns, self.offset_ns = best[0], (best[1] if self.clock_sync == "echo" else 0)
         self.sync_samples += 1
         self._slew(t4)
         self.forward_delay_ns = self.to_local_ns(t3 - hold) - t1

@@ -75,7 +75,7 @@ def run(argv=None) -> int:
         raise shell.UsageError(f"cannot bind --listen {args.listen[0]}:{args.listen[1]}: {exc.strerror}") from None
     sock.setblocking(False)
     rcvbuf = enlarge_rcvbuf(sock)         # a burst is counted by the link, not dropped by the kernel
-    link = Link(sock, peer=None, key=key, clock_ns=clock)
+    link = Link(sock, peer=None, key=key, clock_ns=clock, clock_sync=args.clock_sync)
     log.info("listening on %s:%d (%s); scene %s, predictor %s, seed %d",
              *sock.getsockname()[:2], "authenticated" if key else "NO KEY: accepting the first peer only",
              sc.scene, args.predictor, args.seed)

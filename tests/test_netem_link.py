@@ -387,3 +387,18 @@ def test_bad_arguments_are_actionable(udp):
         Link(s, key=b"x")
     with pytest.raises(ValueError, match="NaN"):
         Link(s, peer=("127.0.0.1", 9)).send(Kind.MOTION, np.array([np.nan]))
+
+
+def test_local_clock_sync_trusts_the_clocks(udp):
+    """clock_sync='local': no offset is estimated (the hosts' clocks are taken to agree), but the
+    RTT and the echoed forward delay still are -- with a (fake) 3.7 s offset the forward delay
+    then shows that offset, which is what trusting the clocks means."""
+    a, b = udp(), udp()
+    A = Link(a, peer=b.getsockname(), clock_sync="local")
+    B = Link(b, clock_ns=lambda: time.monotonic_ns() + 3_700_000_000, clock_sync="local")
+    _ping_pong(A, B)
+    assert A.synced and A.offset_ns == 0 and A.applied_offset_ns == 0
+    assert 0 < A.rtt_ns < 50_000_000
+    assert abs(A.forward_delay_ns - 3_700_000_000) < 5_000_000
+    with pytest.raises(ValueError, match="clock_sync"):
+        Link(udp(), clock_sync="gps")
