@@ -66,16 +66,29 @@ def test_live_run_delivers_the_streams_through_the_proxy(live):
 def test_live_predictors_beat_hold_last(live):
     master, slave = live["metrics"]["master"], live["metrics"]["slave"]
     assert rmse(slave, "pf") < rmse(slave, "hold")
-    # "well below": offline seeds 0-9 give 0.64 +- 0.04 x hold-last (sd over seeds ~0.07; docs/master.md)
-    assert rmse(master, "pf_contact") < 0.8 * rmse(master, "hold")
+    # live runs of one seed spread by about +-0.04 from scheduling alone (0.59-0.82 x hold-last over 12
+    # demos); the tight, deterministic bound is on the offline runs below
+    assert rmse(master, "pf_contact") < 0.85 * rmse(master, "hold")
+
+
+@pytest.fixture(scope="module")
+def offline():
+    """Offline lee2010 runs of seeds 0-3 (the evaluation seeds), the predictors the tests below score."""
+    return [run_offline(OfflineConfig(seed=s, slave_predictors=("hold", "kf"),
+                                      master_predictors=("hold",)))
+            for s in range(4)]
+
+
+def test_offline_contact_pf_is_well_below_hold_last(offline):
+    """Deterministic: seeds 0-9 give 0.58 +- 0.03 x hold-last (docs/master.md); 0.80 at the start of
+    2026-12-12, when the input was the master's own position."""
+    ratios = [rmse(r["master"], "pf_contact") / rmse(r["master"], "hold") for r in offline]
+    assert np.mean(ratios) < 0.7 and max(ratios) < 0.8, ratios
 
 
 @pytest.mark.slow
-def test_live_run_agrees_with_offline(live):
+def test_live_run_agrees_with_offline(live, offline):
     """Same cores, same delay model: the live run's figures lie within the spread of offline seeds."""
-    offline = [run_offline(OfflineConfig(seed=s, slave_predictors=("hold", "kf"),
-                                         master_predictors=("hold",), master_predictor="hold"))
-               for s in range(4)]
     for key, get in (("motion hold RMSE", lambda r: rmse(r["slave"], "hold")),
                      ("motion kf RMSE", lambda r: rmse(r["slave"], "kf")),
                      ("force hold RMSE", lambda r: rmse(r["master"], "hold")),
