@@ -46,8 +46,9 @@ FORCE_GROUPS = {"all": slice(0, 3), "x": slice(0, 1)}
 #: Model parameters of the master's force predictors (calibrated on seeds ≥ 100 of the
 #: offline lee2010 run, never on the evaluation seeds; docs/calibration.md).
 DEFAULT_MODEL_PARAMS = {"force": {"side": (-1, 0, 0), "q": 1e6, "tau_v": 0.003},
-                        "contact": {"side": (float("nan"), 0, 0), "f_max": 10.0, "k_min": 100.0,
-                                    "k_max": 600.0, "q_c": 1e-6, "q_b": 1.0, "lag": 0.0, "sigma": 1.5}}
+                        "contact": {"side": (float("nan"), 0, 0), "f_max": 8.0, "k_min": 100.0,
+                                    "k_max": 600.0, "q_c": 1e-6, "q_logk": 0.03, "q_b": 1.0, "lag": 0.0,
+                                    "sigma": 1.5}}
 
 
 class PositionHistory:
