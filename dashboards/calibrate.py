@@ -23,9 +23,10 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-#: The fixed part (physics of the lee2010 task: a wall on x, friction/levels on y, z; q_c, q_b, lag
-#: from an earlier grid, docs/calibration.md).
-BASE = {"side": (float("nan"), 0, 0), "f_max": 10.0, "k_min": 100.0, "q_c": 1e-6, "q_b": 1.0, "lag": 0.0}
+#: The fixed part (physics of the lee2010 task: a wall on x, friction/levels on y, z; q_c, q_b, lag,
+#: q_logk, f_max from earlier grids, docs/calibration.md).
+BASE = {"side": (float("nan"), 0, 0), "f_max": 8.0, "k_min": 100.0, "q_c": 1e-6, "q_logk": 0.03, "q_b": 1.0,
+        "lag": 0.0}
 #: The search space.
 GRID = {"sigma": (0.5, 1.5), "k_max": (300.0, 600.0), "mu_max": (0.3, 1.0), "v_slip": (0.005, 0.02)}
 #: Signal-only force models (pf, ekf, kf on `force`): (process-noise intensity q in N^2/s^3, velocity
