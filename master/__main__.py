@@ -101,6 +101,7 @@ def run(argv=None) -> int:
             tel.put("motion/true", t, core.pose)
             tel.put("device/position", t, core.device_pos)
             tel.put("force/rendered", t, rendered)
+            tel.put("force/input", t, core.contact_u)
             for name, est in core.last_predictions.items():
                 tel.put(f"force/pred/{name}", t, est)
             tel.put("loop/period_error_us", t, (now_ns - tick_ns) / 1e3)

@@ -112,6 +112,7 @@ def run(argv=None) -> int:
             tel.put("force/true", t, f_true)
             tel.put("force/sent", t, f_sent)
             tel.put("arm/joints", t, st.q)
+            tel.put("arm/command", t, st.target)
             tel.put("arm/points", t, core.world.points())
             for name, est in core.last_predictions.items():
                 tel.put(f"motion/pred/{name}", t, est)
