@@ -184,11 +184,12 @@ def run_cli(argv=None) -> int:
     from dashboards import shell
     a = parse_args(argv)
     shell.load_scenario(a.scenario)                # a bad name is one line, exit 2
-    try:
-        make_paths(preset=None if (a.up or a.down) else a.preset, up=a.up, down=a.down, seed=0)
+    cfg = _config(a, a.seed)
+    try:                                           # so is a bad netem spec
+        make_paths(preset=cfg.preset, up=cfg.up, down=cfg.down, seed=0)
     except (ValueError, KeyError) as exc:
         raise shell.UsageError(str(exc)) from None
-    r = run(_config(a, a.seed))
+    r = run(cfg)
     print(_headline(r))
     if a.bench:
         warm = []

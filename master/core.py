@@ -229,14 +229,19 @@ class MasterCore:
 
     def _track_delay(self, delay: float) -> None:
         self.forward_delay.on_return(delay)
-        self.replica.delay = self.forward_delay.value
+        self._use_delay_estimate()
 
     def on_forward_delay(self, delay: float) -> None:
         """The slave's echo: the forward delay (s) of the newest motion sample it had."""
         if math.isfinite(delay) and 0.0 <= delay < 10.0:
             self.forward_delay.on_echo(delay)
-            if self.forward_delay.value is not None:
-                self.replica.delay = self.forward_delay.value
+            self._use_delay_estimate()
+
+    def _use_delay_estimate(self) -> None:
+        """The replica takes samples in after the current forward-delay estimate (once there is one)."""
+        value = self.forward_delay.value
+        if value is not None:
+            self.replica.delay = value
 
     def reset_session(self) -> None:
         """The slave restarted: its old force samples say nothing about the new session."""

@@ -83,9 +83,8 @@ class CommandReplica:
         kinds = {"pf": "kf", "kf": "kf", "ekf": "ekf", "hold": "hold"}
         if slave_predictor not in kinds:
             raise ValueError(f"slave predictor must be one of {list(kinds)}, got {slave_predictor!r}")
-        params = MOTION_MODEL_PARAMS if model_params is None else model_params
-        self._kf = make(kinds[slave_predictor], model="motion", dim=4,
-                        **(params if kinds[slave_predictor] != "hold" else {}))
+        self._predictor = make(kinds[slave_predictor], model="motion", dim=4,
+                        **(MOTION_MODEL_PARAMS if model_params is None else model_params))
         self.blender = CommandBlender(blend)
         self.max_horizon = float(max_horizon)
         self.delay = float(delay)
@@ -93,7 +92,7 @@ class CommandReplica:
         self._i = 0
 
     def reset(self) -> None:
-        self._kf.reset()
+        self._predictor.reset()
         self.blender.reset()
         self._pending, self._i = [], 0
 
@@ -105,14 +104,14 @@ class CommandReplica:
         """The slave's command at ``now`` as far as the master can tell; None before any sample is in."""
         pending, i = self._pending, self._i
         while i < len(pending) and pending[i][0] + self.delay <= now:
-            self._kf.observe(*pending[i])
+            self._predictor.observe(*pending[i])
             i += 1
         if i > 1024:                    # keep the list short
             del pending[:i]
             i = 0
         self._i = i
-        last = self._kf.last_sample_time
+        last = self._predictor.last_sample_time
         if last is None:
             return None
         horizon = min(now, last + self.max_horizon)
-        return self.blender(now, self._kf.predict(horizon), last)
+        return self.blender(now, self._predictor.predict(horizon), last)
