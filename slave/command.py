@@ -65,8 +65,8 @@ class CommandReplica:
     The force the master feels is the slave pressing its *command* into the
     environment, and that command is the slave's prediction from samples the
     master itself sent. So the master can rebuild it: it runs the slave's motion
-    model (as a Kalman filter: the slave's PF agrees with it to well under a
-    millimetre) and the same CommandBlender on its own sent samples, each one
+    model (as a Kalman filter: the slave's PF and KF are 0.6-0.7 mm RMS apart on
+    lee2010) and the same CommandBlender on its own sent samples, each one
     taken in once the estimated forward delay has passed. The contact PF then
     relates force to this command instead of the master's own position, which
     differs from it by the whole of the slave's prediction error.
