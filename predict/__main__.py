@@ -1,4 +1,4 @@
-"""python -m predict replay|fit|bench: see docs/predict.md."""
+"""python -m predict replay|fit|bench|families: see docs/predict.md."""
 from __future__ import annotations
 
 import argparse
@@ -19,7 +19,11 @@ def main(argv=None) -> int:
     bp = sub.add_parser("bench", help="median us per observe+predict beside a plain numpy PF step")
     bp.add_argument("--reps", type=int, default=2000)
     bp.add_argument("--quick", action="store_true", help="few repetitions (smoke run)")
+    from . import families
+    families.add_arguments(sub.add_parser("families", help="score the defaults on random families of streams"))
     args = ap.parse_args(argv)
+    if args.cmd == "families":
+        return families.run(args)
     if args.cmd == "bench":
         from .bench import run
         run(reps=args.reps, quick=args.quick)

@@ -9,7 +9,7 @@ to 250 ms with heavy tails; Bernoulli or bursty loss. Every draw comes from one
 seed, so a figure is reproduced by its seed; the tests draw seeds the defaults
 were never tuned on.
 
-    python -m predict families --kind motion --seeds 1000 1009
+    python -m predict families --kind contact --seeds 3000 3011
 """
 from __future__ import annotations
 
@@ -58,15 +58,16 @@ def _keep(rng, n) -> np.ndarray:
     return keep
 
 
-def _min_jerk_path(rng, duration, amplitude, move_time, press=False):
+def _min_jerk_path(rng, duration, amplitude, move_time, press_depth=None):
     """Waypoints every ~move_time s, joined by minimum-jerk segments (a reaching operator); with
-    ``press``, alternately clear (-1 .. -0.3) and deep (0.9 .. 1) of the amplitude (a pressing one)."""
-    times, points = [0.0], [-amplitude if press else 0.0]
+    ``press_depth`` (m), a pressing one: alternately clear of a plane (0.6 .. 2 cm before it) and
+    0.9 .. 1 ``press_depth`` beyond it."""
+    times, points = [0.0], [-0.02 if press_depth else 0.0]
     while times[-1] < duration + 1:
         times.append(times[-1] + move_time * rng.uniform(0.5, 1.5) + rng.uniform(0, 0.5 * move_time))
-        if press:
+        if press_depth:
             deep = len(points) % 2 == 1
-            points.append(amplitude * (rng.uniform(0.9, 1.0) if deep else rng.uniform(-1.0, -0.3)))
+            points.append(press_depth * rng.uniform(0.9, 1.0) if deep else -0.02 * rng.uniform(0.3, 1.0))
         else:
             points.append(rng.uniform(-amplitude, amplitude))
     times, points = np.array(times), np.array(points)
@@ -123,14 +124,12 @@ def contact_stream(seed: int, duration: float = 8.0, stiffness: float | None = N
     sign = sign if sign is not None else rng.choice([-1.0, 1.0])
     depth_n = rng.uniform(2.0, 15.0)                                    # peak press, newtons
     wall = rng.uniform(-0.05, 0.05)
-    reach = depth_n / k
-    press = _min_jerk_path(rng, duration, 1.0, rng.uniform(0.5, 2.0), press=True)
+    press = _min_jerk_path(rng, duration, None, rng.uniform(0.5, 2.0), press_depth=depth_n / k)
 
     def u(t):
         t = np.asarray(t, float)
         out = np.zeros((t.size, 3)) + 0.01 * np.sin(2 * np.pi * 0.3 * t)[:, None] * (np.arange(3) != axis)
-        # from 2 cm clear of the wall to `reach` into it, back and forth
-        out[:, axis] = wall + side * (-0.02 + (0.02 + reach) * (press(t) + 1) / 2)
+        out[:, axis] = wall + side * press(t)          # from clear of the wall to into it, back and forth
         return out
 
     def truth(t):
@@ -144,9 +143,11 @@ def contact_stream(seed: int, duration: float = 8.0, stiffness: float | None = N
     d = _delays(rng, t.size, 1e-3)
     keep = _keep(rng, t.size)
     arrival = np.maximum.accumulate(t + d)
+    in_contact = keep & (np.abs(truth(t)[:, axis]) > 6 * sigma)
+    first = float(arrival[in_contact].min()) if in_contact.any() else math.inf
     return Stream(t[keep], y[keep], arrival[keep], truth, u,
                   info={"axis": axis, "side": side, "stiffness": k, "sign": sign, "sigma": sigma,
-                        "peak_n": depth_n, "delay_mean_s": float(d.mean())})
+                        "peak_n": depth_n, "delay_mean_s": float(d.mean()), "first_contact_s": first})
 
 
 def score(predictor, s: Stream, dims=slice(0, 3), warmup: float = 1.0, calibrated: bool = False) -> float:
@@ -186,21 +187,29 @@ def best_cv_kf(s: Stream, qs=None) -> tuple[float, float]:
     return best
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m predict families", description=__doc__.split("\n")[0])
+def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--kind", choices=("motion", "contact", "tremor"), default="motion")
     ap.add_argument("--seeds", type=int, nargs=2, default=(1000, 1009), metavar=("FIRST", "LAST"))
     ap.add_argument("--particles", type=int, default=200)
-    a = ap.parse_args(argv)
+
+
+def run(a: argparse.Namespace) -> int:
+    """Score the defaults on each seed of the family and print one line per seed and the summary."""
     rows = []
     for seed in range(a.seeds[0], a.seeds[1] + 1):
         if a.kind == "contact":
             s = contact_stream(seed)
+            learned = s.info["first_contact_s"] + 1.0        # before the first contact, no wall is known
+            if not math.isfinite(learned):
+                print(f"seed {seed}: no contact in this stream")
+                continue
             pf = score(make("pf", model="contact", dim=3, particles=a.particles, seed=seed, calibrate=True), s,
-                       calibrated=True)
-            hold = score(make("hold", dim=3), s)
+                       calibrated=True, warmup=learned)
+            rls = score(make("rls", model="contact", dim=3), s, warmup=learned)
+            hold = score(make("hold", dim=3), s, warmup=learned)
             rows.append((seed, pf / hold, s.info))
-            print(f"seed {seed}: contact PF {pf:.3g} N, hold {hold:.3g} N, ratio {pf / hold:.2f}  {s.info}")
+            print(f"seed {seed}: from 1 s after the first contact arrived: contact PF {pf:.3g} N, RLS hinge "
+                  f"{rls:.3g} N, hold {hold:.3g} N; PF/hold {pf / hold:.2f}, RLS/hold {rls / hold:.2f}  {s.info}")
         else:
             s = motion_stream(seed, tremor_only=a.kind == "tremor")
             pf = score(make("pf", model="motion", dim=3, particles=a.particles, seed=seed, calibrate=True), s,
@@ -213,6 +222,12 @@ def main(argv=None) -> int:
     r = np.array([x[1] for x in rows])
     print(f"{a.kind}: ratio median {np.median(r):.2f}, max {r.max():.2f} over {len(r)} seeds")
     return 0
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m predict families", description=__doc__.split("\n")[0])
+    add_arguments(ap)
+    return run(ap.parse_args(argv))
 
 
 if __name__ == "__main__":

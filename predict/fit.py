@@ -39,6 +39,21 @@ MIN_SAMPLES = 20
 MIN_EXCITATION = 8.0
 #: the contact PF's stiffness prior spans the fitted stiffness divided and multiplied by this
 STIFFNESS_SPREAD = 2.0
+#: a force sample is "in contact" beyond this many noise sds (4: about one Gaussian false alarm per
+#: 5,000 samples on three axes, and a fit needs 20 of them)
+CONTACT_SDS = 4.0
+#: a contact axis's line must explain this fraction of its in-contact force variance (a level with
+#: noise explains none; a hinge seen through a lagging arm about a third)
+MIN_R2 = 0.2
+#: a second contact axis (a corner) must explain this share of the main axis's force
+MIN_SHARE = 0.25
+#: the fitted contact model's scales, in units of the knee: the penetration sigma / k at which the
+#: force reaches the noise (tuned on the contact family's seeds 1000-1014: predict/families.py)
+KNEE_WIDTH = 0.5           # the hinge's softplus width eps, in knees (3 knees smears a stiff wall)
+WALK_C = 1.0               # the contact location's random walk q_c, in knees^2 per second
+WALK_B = 1.0               # a level's random walk q_b, in noise variances per second
+#: with no plateau seen, the force cap is this many times the peak seen (harder presses may come)
+CAP_HEADROOM = 3.0
 
 
 def ou_transition(dt: np.ndarray, q: float, tau: float):
@@ -193,29 +208,51 @@ def fit_contact(y, u, sigma: float | None = None) -> dict:
     y, u = y.reshape(len(y), -1), u.reshape(len(u), -1)
     if sigma is None:
         sigma = float(np.median(np.abs(np.diff(y, axis=0)))) / (0.6745 * math.sqrt(2)) or 1e-3   # MAD of noise
-    side, slopes, caps = [], [], []
+    side, slopes, caps, explained = [], [], [], []
     for a in range(y.shape[1]):
-        on = np.abs(y[:, a]) > 6 * sigma
+        on = np.abs(y[:, a]) > CONTACT_SDS * sigma
         if on.sum() < 20 or np.ptp(u[on, a]) <= 0:
             side.append(0.0)
             continue
         coef = np.polyfit(u[on, a], y[on, a], 1)
         k = coef[0]
         resid = y[on, a] - np.polyval(coef, u[on, a])
-        if 1.0 - np.var(resid) / np.var(y[on, a]) < 0.3:
+        if 1.0 - np.var(resid) / np.var(y[on, a]) < MIN_R2:
             side.append(0.0)                             # the force does not follow u: a level, not a hinge
             continue
         # the obstacle's side: contact happens where u is larger (+1) or smaller (-1) than in free space
         off = ~on
         side.append(math.nan if not off.any() else 1.0 if np.median(u[on, a]) > np.median(u[off, a]) else -1.0)
         slopes.append(k)
-        caps.append(np.max(np.abs(y[on, a])))
-    if not slopes:                                       # free space so far: levels on every axis
-        return {"sign": 1.0, "side": tuple(side), "sigma": sigma, "contact": False}
-    k_main = slopes[int(np.argmax(np.abs(slopes)))]
+        explained.append(on.sum() * (np.var(y[on, a]) - np.var(resid)))
+        caps.append(force_cap(y[on, a], u[on, a], sigma))
+    if not slopes:                                       # free space so far: nothing known of any wall
+        return {"sign": 1.0, "sigma": sigma, "contact": False}
+    main = int(np.argmax(explained))                    # the axis whose hinge explains the most force
+    hinges = [a for a in range(len(side)) if side[a] != 0.0]
+    for i, a in enumerate(hinges):                      # a second hinge must explain a good share too
+        if explained[i] < MIN_SHARE * explained[main]:
+            side[a] = 0.0
+    k_main = slopes[main]
     stiff = abs(k_main)
+    knee = sigma / stiff                      # the penetration at which the force reaches the noise
     return {"sign": -1.0 if k_main > 0 else 1.0, "side": tuple(side), "sigma": sigma, "contact": True,
-            "k_min": stiff / STIFFNESS_SPREAD, "k_max": stiff * STIFFNESS_SPREAD, "f_max": 1.5 * max(caps)}
+            "k_min": stiff / STIFFNESS_SPREAD, "k_max": stiff * STIFFNESS_SPREAD, "f_max": caps[main],
+            "eps": KNEE_WIDTH * knee, "q_c": WALK_C * knee ** 2, "q_b": WALK_B * sigma ** 2}
+
+
+def force_cap(f, u, sigma: float) -> float:
+    """The force cap of a contact axis from its in-contact samples f (against input u): the level of a
+    plateau when the force saturates (the top samples, within 3 noise sds of the peak, cover a spread of
+    u that the line would turn into more than 6 sds of force), else CAP_HEADROOM x the peak seen (no
+    saturation yet: harder presses may come)."""
+    peak = float(np.max(np.abs(f)))
+    top = np.abs(f) > peak - 3 * sigma
+    if top.sum() >= 20:
+        slope = abs(np.polyfit(u, f, 1)[0])
+        if slope * np.ptp(u[top]) > 6 * sigma:
+            return float(np.median(np.abs(f[top])))
+    return CAP_HEADROOM * peak
 
 
 def dynamics_cost(t, y, arrival, q: float, tau_v: float | None, sigma: float, axes=None) -> float:

@@ -27,7 +27,7 @@ FIRST_FIT = 25
 FIRST_GUESS = {"contact": {k: v for k, v in defaults.CONTACT.items() if k != "side"}}   # side: any dim
 #: the parameters each model's fit provides
 FITTED = {"motion": ("q", "tau_v", "sigma"), "force": ("q", "tau_v", "sigma", "side"),
-          "contact": ("side", "sigma", "k_min", "k_max", "f_max")}
+          "contact": ("side", "sigma", "k_min", "k_max", "f_max", "eps", "q_c", "q_b")}
 
 
 class SelfCalibrating(Predictor):
@@ -121,6 +121,9 @@ class SelfCalibrating(Predictor):
             return                             # contact seen before, none in the recent samples: keep the model
         self.contact_seen = got.pop("contact", self.contact_seen)
         new = {k: v for k, v in got.items() if k in FITTED[self.model] and k not in self.fixed}
+        if self.model == "contact" and "side" in new and "side" in self.params:
+            # a contact axis once found stays one (a window may hold too little of it to show again)
+            new["side"] = tuple(o if n == 0 else n for n, o in zip(new["side"], self.params["side"]))
         if sign == self.sign and not self._changed(new):
             return
         self.sign, self.params = sign, new

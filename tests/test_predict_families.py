@@ -1,7 +1,7 @@
 """The predictors with their defaults (self-calibration on) on random families of streams drawn on
-seeds never used for tuning (the families' tuning seeds were 1000-1009; these are 2000+): other
-motion amplitudes, speeds, rates and sensors, soft and stiff walls on any axis in either sensor sign
-convention, heavy-tailed delays of 40-250 ms, bursty loss (predict/families.py)."""
+seeds never used for tuning (tuning seeds: 1000-1014; motion is scored on 2000+, contact on 3000+):
+other motion amplitudes, speeds, rates and sensors, soft and stiff walls on any axis in either sensor
+sign convention, heavy-tailed delays of 40-250 ms, bursty loss (predict/families.py)."""
 from __future__ import annotations
 
 import math
@@ -14,7 +14,7 @@ from predict.families import best_cv_kf, contact_stream, motion_stream, score
 from predict.fit import fit_contact, fit_dynamics
 
 MOTION_SEEDS = range(2000, 2006)
-CONTACT_SEEDS = range(2000, 2006)
+CONTACT_SEEDS = range(3000, 3006)     # 2000-2005 were looked at while the contact fit was tuned
 
 
 def _calibrated(model, seed, dim=3):
@@ -46,19 +46,21 @@ def test_a_stream_with_little_to_predict_is_not_harmed():
 
 
 def test_contact_in_either_sign_convention_beats_hold_last():
+    """Scored from 1 s after the first contact sample arrived: before that no predictor can know the
+    wall (on these 8 s streams that first press alone is 0.2-0.5 of hold-last's whole error)."""
     ratios, signs = [], []
     for seed in CONTACT_SEEDS:
         for sign in (1.0, -1.0):
             s = contact_stream(seed, sign=sign)
+            learned = s.info["first_contact_s"] + 1.0
             p = _calibrated("contact", seed)
-            r = score(p, s, calibrated=True) / score(make("hold", dim=3), s)
+            r = score(p, s, calibrated=True, warmup=learned) / score(make("hold", dim=3), s, warmup=learned)
             ratios.append(r)
-            if p.contact_seen:
-                signs.append(p.sign == sign)
+            signs.append(p.contact_seen and p.sign == sign)
     print("contact PF / hold:", np.round(ratios, 2))
-    assert all(signs) and len(signs) == len(ratios), signs          # the sign convention is detected
-    # measured on these seeds: median 0.72, max 0.89 (the issue's 0.35 is not reached: docs/predict.md)
-    assert np.median(ratios) <= 0.8 and max(ratios) < 0.95, ratios
+    assert all(signs), signs                            # contact seen, the sign convention detected
+    # measured on these seeds: median 0.10, max 0.26 (tuning seeds 1000-1014: median 0.105, max 0.35)
+    assert max(ratios) <= 0.35, ratios
 
 
 def test_fitted_dynamics_recover_the_generating_ones():
@@ -112,7 +114,10 @@ def test_rls_hinge_recovers_an_exact_hinge_in_either_convention(sign):
 def test_the_input_aware_baseline_stands_beside_the_pf():
     """On the contact family, both input-aware predictors are scored on the same streams."""
     from predict.rls import HingeRLS
-    rls = [score(HingeRLS(3), contact_stream(seed)) / score(make("hold", dim=3), contact_stream(seed))
-           for seed in CONTACT_SEEDS]
+    rls = []
+    for seed in CONTACT_SEEDS:
+        s = contact_stream(seed)
+        learned = s.info["first_contact_s"] + 1.0
+        rls.append(score(HingeRLS(3), s, warmup=learned) / score(make("hold", dim=3), s, warmup=learned))
     print("contact RLS hinge / hold:", np.round(rls, 2))
-    assert np.median(rls) < 0.5                  # measured: median 0.30, one stream 1.09 (no dynamics)
+    assert np.median(rls) < 0.2                  # measured: median 0.045, max 0.06 (an exact hinge: its model)
