@@ -37,6 +37,9 @@ MIN_SAMPLES = 20
 #: the samples' spread (5th to 95th percentile) must exceed this many noise sds on some axis before
 #: the dynamics are fitted: a stream at rest fits any model, and the first movement then breaks it
 MIN_EXCITATION = 8.0
+#: ... unless the stream is this long: then what looked like noise (a tremor) may be its movement, and
+#: the fit stands only if it predicts 5 % better than holding the last sample
+LONG_ENOUGH = 200
 #: the contact PF's stiffness prior spans the fitted stiffness divided and multiplied by this
 STIFFNESS_SPREAD = 2.0
 #: a force sample is "in contact" beyond this many noise sds (4: about one Gaussian false alarm per
@@ -147,7 +150,8 @@ def fit_dynamics(t, y, arrival, axes=None) -> dict:
         raise ValueError(f"{s.target.size} usable samples; fitting needs at least {MIN_SAMPLES}")
     noise = np.median(np.abs(np.diff(s.y, axis=0)), axis=0) / (0.6745 * math.sqrt(2))
     spread = np.percentile(s.y, 95, axis=0) - np.percentile(s.y, 5, axis=0)
-    if not np.any(spread > MIN_EXCITATION * np.maximum(noise, 1e-300)):
+    excited = bool(np.any(spread > MIN_EXCITATION * np.maximum(noise, 1e-300)))
+    if s.target.size < LONG_ENOUGH and not excited:
         raise ValueError(f"too little movement to fit (spread under {MIN_EXCITATION} x the noise): "
                          "the dynamics are not identifiable yet")
     best = (math.inf, None, None)
@@ -170,6 +174,8 @@ def fit_dynamics(t, y, arrival, axes=None) -> dict:
     if mse > best[0]:                                  # the refinement wandered: keep the grid's best
         lr, tau = lr0, tau0
         mse, sigma2 = s.cost(lr, tau)
+    if not excited and mse * s.scale ** 2 >= 0.95 * float(np.mean((s.y[s.target] - s.y[s.base]) ** 2)):
+        raise ValueError("the fitted dynamics predict no better than holding the last sample")
     sigma = math.sqrt(max(sigma2, 1e-300))
     return {"q": 10.0 ** lr * sigma2, "tau_v": None if math.isinf(tau) else tau, "sigma": sigma,
             "prediction_rmse": math.sqrt(mse) * s.scale, "cost": mse * s.scale ** 2}
