@@ -63,6 +63,16 @@ def test_contact_in_either_sign_convention_beats_hold_last():
     assert max(ratios) <= 0.35, ratios
 
 
+def test_the_contact_family_presses_as_deep_as_it_says():
+    """Every press reaches 0.9-1 of the drawn peak force, soft wall or stiff (the family once pressed a
+    fixed travel, which never reached a stiff wall)."""
+    for seed in range(3000, 3020):
+        s = contact_stream(seed)
+        peak = np.max(np.abs(s.truth(np.arange(0.0, 8.0, 1e-3))))
+        assert 0.9 * s.info["peak_n"] <= peak <= s.info["peak_n"] * (1 + 1e-9), (seed, peak, s.info)
+        assert math.isfinite(s.info["first_contact_s"])
+
+
 def test_fitted_dynamics_recover_the_generating_ones():
     """A stream drawn from the model itself (integrated OU velocity, white acceleration q, noise sigma)."""
     rng = np.random.default_rng(7)
