@@ -85,6 +85,35 @@ def cv_sample(X, dt, L, Z, jumps):
 
 
 @njit(cache=True)
+def cv_optimal(X, y, L, R, Z, lw):
+    """The locally optimal proposal of a linear-Gaussian step, in place (Doucet, Godsill & Andrieu 2000):
+    x' ~ p(x' | x, y) = N(m + K nu, Q - K K' S), lw += log p(y | x) = log N(nu; 0, S), with the prior
+    mean m = (p + g v, e v), nu = y - m_p, S = Q00 + R, K = Q[:, 0] / S; L = [L00, L10, L11, g, e] as
+    cv_sample (Q = L L'); Z: 2*N*A standard normals, in cv_sample's order."""
+    N, A, _ = X.shape
+    q00 = L[0] * L[0]
+    q01 = L[1] * L[0]
+    q11 = L[1] * L[1] + L[2] * L[2]
+    S = q00 + R
+    k0, k1 = q00 / S, q01 / S
+    p00, p01, p11 = q00 * R / S, q01 * R / S, q11 - q01 * q01 / S
+    c00 = math.sqrt(max(p00, 0.0))
+    c10 = p01 / c00 if c00 > 0.0 else 0.0
+    c11 = math.sqrt(max(p11 - c10 * c10, 0.0))
+    lc = 0.5 * math.log(2.0 * math.pi * S)
+    for i in range(N):
+        for a in range(A):
+            j = i * A + a
+            z0, z1 = Z[2 * j], Z[2 * j + 1]
+            m0 = X[i, a, 0] + L[3] * X[i, a, 1]
+            m1 = L[4] * X[i, a, 1]
+            nu = y[a] - m0
+            lw[i, a] += -0.5 * nu * nu / S - lc
+            X[i, a, 0] = m0 + k0 * nu + c00 * z0
+            X[i, a, 1] = m1 + k1 * nu + c10 * z0 + c11 * z1
+
+
+@njit(cache=True)
 def cv_loglik(X, y, lw, obs, sgn, hg, eps):
     N, A, _ = X.shape
     for i in range(N):
@@ -346,6 +375,60 @@ def cv_pf_step(state, X, lw, w, ess, dt, y, L, jumps, obs, sgn, hg, eps, thr, bu
     if not normalise(lw, w, ess):
         return -1
     return _resample_fused(state, X, lw, w, ess, thr, buf, idx)
+
+
+@njit(cache=True)
+def gaussian_refresh(X, lw, w, ess, thr, Z):
+    """Resampling by moment matching (the Gaussian particle filter, Kotecha & Djuric 2003), in place:
+    on each axis whose ESS < thr*N the particles are redrawn from the Gaussian with the weighted
+    cloud's mean and covariance (2 states), at equal weights. Where the cloud is near Gaussian this
+    keeps its spread, which duplicating a few heavy particles loses when a sharp likelihood meets a
+    fast move. Z: 2*N*(number of low axes) standard normals; returns that number."""
+    N, A, _ = X.shape
+    count = 0
+    lu = -math.log(N)
+    for a in range(A):
+        if ess[a] >= thr * N:
+            continue
+        m0 = m1 = 0.0
+        for i in range(N):
+            m0 += w[i, a] * X[i, a, 0]
+            m1 += w[i, a] * X[i, a, 1]
+        c00 = c01 = c11 = 0.0
+        for i in range(N):
+            d0, d1 = X[i, a, 0] - m0, X[i, a, 1] - m1
+            c00 += w[i, a] * d0 * d0
+            c01 += w[i, a] * d0 * d1
+            c11 += w[i, a] * d1 * d1
+        l00 = math.sqrt(max(c00, 0.0))
+        l10 = c01 / l00 if l00 > 0.0 else 0.0
+        l11 = math.sqrt(max(c11 - l10 * l10, 0.0))
+        for i in range(N):
+            j = 2 * (count * N + i)
+            X[i, a, 0] = m0 + l00 * Z[j]
+            X[i, a, 1] = m1 + l10 * Z[j] + l11 * Z[j + 1]
+            w[i, a] = 1.0 / N
+            lw[i, a] = lu
+        ess[a] = N
+        count += 1
+    return count
+
+
+@njit(cache=True)
+def cv_optimal_pf_step(state, X, lw, w, ess, y, L, R, thr, buf, idx):
+    """cv_pf_step with the locally optimal proposal (cv_optimal) instead of the prior, and resampling
+    by moment matching (gaussian_refresh) when buf is non-empty (else the caller resamples)."""
+    Z = np.empty(2 * X.shape[0] * X.shape[1])
+    fill_normal(state, Z)
+    cv_optimal(X, y, L, R, Z, lw)
+    if not normalise(lw, w, ess):
+        return -1
+    c = n_low(ess, thr, X.shape[0])
+    if c > 0 and buf.shape[0] == X.shape[0]:
+        Z2 = np.empty(2 * X.shape[0] * c)
+        fill_normal(state, Z2)
+        gaussian_refresh(X, lw, w, ess, thr, Z2)
+    return c
 
 
 @njit(cache=True)

@@ -34,12 +34,11 @@ from scipy import optimize
 R_GRID = np.arange(-2.0, 13.0, 1.0)
 TAU_GRID = (1e-3, 3e-3, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0, math.inf)
 MIN_SAMPLES = 20
-#: the samples' spread (5th to 95th percentile) must exceed this many noise sds on some axis before
-#: the dynamics are fitted: a stream at rest fits any model, and the first movement then breaks it
+#: a stream is "excited" when its samples' spread (5th to 95th percentile) exceeds this many noise sds
+#: on some axis. One that is not (at rest, a tremor, noise that swamps a small movement) fits a
+#: model that the first movement may break: its fit stands only if it predicts 5 % better than
+#: holding the last sample, and is marked ``excited: False`` so the self-calibration refits soon
 MIN_EXCITATION = 8.0
-#: ... unless the stream is this long: then what looked like noise (a tremor) may be its movement, and
-#: the fit stands only if it predicts 5 % better than holding the last sample
-LONG_ENOUGH = 200
 #: the contact PF's stiffness prior spans the fitted stiffness divided and multiplied by this
 STIFFNESS_SPREAD = 2.0
 #: a force sample is "in contact" beyond this many noise sds (4: about one Gaussian false alarm per
@@ -151,9 +150,6 @@ def fit_dynamics(t, y, arrival, axes=None) -> dict:
     noise = np.median(np.abs(np.diff(s.y, axis=0)), axis=0) / (0.6745 * math.sqrt(2))
     spread = np.percentile(s.y, 95, axis=0) - np.percentile(s.y, 5, axis=0)
     excited = bool(np.any(spread > MIN_EXCITATION * np.maximum(noise, 1e-300)))
-    if s.target.size < LONG_ENOUGH and not excited:
-        raise ValueError(f"too little movement to fit (spread under {MIN_EXCITATION} x the noise): "
-                         "the dynamics are not identifiable yet")
     best = (math.inf, None, None)
     for tau in TAU_GRID:
         for lr in R_GRID:
@@ -178,7 +174,7 @@ def fit_dynamics(t, y, arrival, axes=None) -> dict:
         raise ValueError("the fitted dynamics predict no better than holding the last sample")
     sigma = math.sqrt(max(sigma2, 1e-300))
     return {"q": 10.0 ** lr * sigma2, "tau_v": None if math.isinf(tau) else tau, "sigma": sigma,
-            "prediction_rmse": math.sqrt(mse) * s.scale, "cost": mse * s.scale ** 2}
+            "prediction_rmse": math.sqrt(mse) * s.scale, "cost": mse * s.scale ** 2, "excited": excited}
 
 
 def fit_force(t, y, arrival) -> dict:

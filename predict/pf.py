@@ -6,6 +6,7 @@ import math
 import numpy as np
 from statistics import NormalDist
 
+from . import _kernels as kernels
 from .fast import PF_FAST
 from ._rng import FastRNG
 from .base import Predictor
@@ -104,6 +105,11 @@ class ParticleFilter(Predictor):
                     self._kld_resample()
             self._rescue(y, u)
             return
+        if getattr(self.model, "optimal_proposal", False):
+            lw = self.logw.copy()
+            X = self.model.propose(self.rng, self.X, dt, y, lw)
+            self._weights(X, lw, y, u)
+            return
         X = self.model.sample(self.rng, self.X, dt, u)
         self._weights(X, self.logw + self.model.loglik(X, y, u), y, u)
 
@@ -146,6 +152,10 @@ class ParticleFilter(Predictor):
             self._kld_resample()
             return
         cols = np.flatnonzero(low)
+        if getattr(self.model, "optimal_proposal", False):        # the Gaussian PF's resampling
+            kernels.gaussian_refresh(self.X, self.logw, self.w, self.ess, self.ess_threshold,
+                                     self.rng.standard_normal(2 * self.X.shape[0] * cols.size))
+            return
         idx = self._resample(self.rng, self.w[:, cols])
         self.X[:, cols] = np.take_along_axis(self.X[:, cols], idx[..., None], axis=0)
         n = self.X.shape[0]

@@ -50,6 +50,8 @@ class SelfCalibrating(Predictor):
         self._hist: collections.deque = collections.deque(maxlen=keep)   # (t, y, u, arrival)
         self._now = -math.inf                  # the latest time predicted at: an arrival time's proxy
         self._seen, self._next_count, self._next_fit = 0, FIRST_FIT, None
+        self._excited = True                   # the last fit saw movement beyond the noise
+        self._params_excited = True            # the parameters in use came from such a fit (or the user)
         self.inner = build(**self.start, **self.fixed)
 
     # -- the Predictor protocol -------------------------------------------------
@@ -71,7 +73,8 @@ class SelfCalibrating(Predictor):
             self._next_count = 2 * self._seen
             self._refit()
             # until a fit took (contact: until it has seen a contact), look again soon
-            settled = self.refits_applied and (self.model != "contact" or self.contact_seen)
+            # (or while the stream has not moved beyond its noise: the first movement must be fitted soon)
+            settled = self.refits_applied and self._excited and (self.model != "contact" or self.contact_seen)
             self._next_fit = sample_time + (self.refit_s if settled else self.refit_s / 8)
         return ok
 
@@ -113,8 +116,12 @@ class SelfCalibrating(Predictor):
         self.fits += 1
         cost = got.pop("cost", None)
         got.pop("prediction_rmse", None)
+        excited = self._excited = got.pop("excited", True)
         holding = not self.start and not self.refits_applied        # hold-last until now: any fit is better
-        if cost is not None and not holding and not self._better(cost, t, y, a):
+        # the first fit that sees movement replaces one made at rest (whose window, mostly rest, would
+        # favour it); otherwise a fit must predict clearly better than the parameters in use
+        first_movement = excited and not self._params_excited
+        if cost is not None and not holding and not first_movement and not self._better(cost, t, y, a):
             return                             # the parameters in use predict as well: keep them
         sign = got.pop("sign", self.sign)
         if self.contact_seen and not got.get("contact", True):
@@ -127,6 +134,7 @@ class SelfCalibrating(Predictor):
         if sign == self.sign and not self._changed(new):
             return
         self.sign, self.params = sign, new
+        self._params_excited = excited
         self.refits_applied += 1
         self.inner = self._build_fn(**{**self.start, **self.fixed, **new})
         for ts, yy, uu, _ in self._hist:       # the recent samples, into the rebuilt filter

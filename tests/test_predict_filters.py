@@ -128,6 +128,16 @@ def test_fused_kernel_equals_generic_path():
         a.observe(k * 1e-3, y); b.observe(k * 1e-3, y)
     assert np.allclose(a.predict(0.25), b.predict(0.25), rtol=1e-9, atol=1e-12)
     assert a.diagnostics()["resamples"] == b.diagnostics()["resamples"] > 0
+    # the motion model's optimal proposal and moment-matched resampling, 3-D
+    a = predict.make("pf", model="motion", dim=3, q=1.0, sigma=1e-4, seed=4)
+    b = predict.make("pf", model="motion", dim=3, q=1.0, sigma=1e-4, seed=4)
+    b._use_fast = False
+    for k in range(300):
+        y = [0.02 * math.sin(k / 40), 0.01 * math.cos(k / 25), 1e-4 * rng.standard_normal()]
+        a.observe(k * 1e-2, y); b.observe(k * 1e-2, y)
+    assert a.model.optimal_proposal
+    assert np.allclose(a.predict(3.1), b.predict(3.1), rtol=1e-9, atol=1e-12)
+    assert a.diagnostics()["resamples"] == b.diagnostics()["resamples"] > 0
     e1 = predict.make("ekf", model="force", side=-1, dim=2)
     e2 = predict.make("ekf", model="force", side=-1, dim=2)._fast_off()
     for k in range(200):
@@ -265,3 +275,44 @@ def test_kld_count_follows_the_spread_of_the_propagated_candidates():
     tight, wide = final_n(1e-4), final_n(10.0)
     assert 20 <= tight < wide
     assert wide > 200
+
+
+def test_the_optimal_proposal_follows_the_exact_posterior_where_the_prior_degenerates():
+    """A linear-Gaussian stream whose noise (0.05 mm) is far below a step's spread (0.6 mm): the exact
+    posterior is the KF's. Drawn from p(x' | x, y) (with moment-matched resampling) the PF's 0.1 s
+    prediction stays within a fraction of the KF's posterior sd of the KF's; drawn from the prior
+    (the paper's bootstrap), most particles miss each sample and it wanders several times further."""
+    rng = np.random.default_rng(5)
+    q, sigma, dt, n = 1.0, 5e-5, 0.01, 1500
+    x, v = np.zeros(n), 0.0
+    for i in range(1, n):
+        v += rng.normal(0, math.sqrt(q / dt)) * dt
+        x[i] = x[i - 1] + v * dt
+    y, t = x + rng.normal(0, sigma, n), np.arange(n) * dt
+    kf = predict.make("kf", model="motion", q=q, sigma=sigma)
+    pfs = {p: predict.make("pf", model="motion", q=q, sigma=sigma, proposal=p, seed=3) for p in ("optimal", "prior")}
+    dev, sd = {p: [] for p in pfs}, []
+    for i in range(n):
+        kf.observe(t[i], [y[i]])
+        for f in pfs.values():
+            f.observe(t[i], [y[i]])
+        if i > 50:
+            k = kf.predict(t[i] + 0.1)[0]
+            for p, f in pfs.items():
+                dev[p].append(f.predict(t[i] + 0.1)[0] - k)
+            P = kf.P[0]
+            sd.append(math.sqrt(P[0, 0] + 0.2 * P[0, 1] + 0.01 * P[1, 1]))   # sd of p + 0.1 v
+    rel = {p: float(np.sqrt(np.mean(np.square(d)))) / float(np.mean(sd)) for p, d in dev.items()}
+    assert rel["optimal"] < 0.3 and rel["prior"] > 2 * rel["optimal"], rel     # measured: 0.14 and 0.70
+    assert pfs["optimal"].model.optimal_proposal and not pfs["prior"].model.optimal_proposal
+
+
+def test_the_optimal_proposal_is_used_only_where_it_is_exact():
+    """Gamma noise, Levy state noise or a hinge output: the PF keeps drawing from the prior."""
+    from predict.models import GammaNoise, MotionModel
+    assert MotionModel(sigma=1e-3).optimal_proposal
+    assert not MotionModel(obs_noise=GammaNoise(2.0, 1e-3)).optimal_proposal
+    assert not MotionModel(state_noise=GammaNoise(2.0, 1e-4)).optimal_proposal
+    assert not predict.make("pf", model="force", dim=3, side=(-1, 0, 0)).model.optimal_proposal
+    with pytest.raises(ValueError, match="proposal"):
+        MotionModel(proposal="best")

@@ -70,16 +70,25 @@ def mean_ci(values, level: float = 0.95) -> dict:
 
 # ----------------------------------------------------------------------------- the runs
 
-def _paper_ekf_params() -> dict:
-    """Model parameters with the master's EKF on the paper's textbook hinge (everything else the defaults)."""
+def _paper_params() -> dict:
+    """The defaults, with the slave's motion PF drawing from the prior, the paper's importance density
+    (the default elsewhere is the locally optimal one: docs/predict.md): the tables reproduce the
+    paper's filter."""
     from predict import defaults
-    return {"motion": dict(defaults.MOTION), "force": {**defaults.FORCE, "ekf_variant": "paper"},
+    return {"motion": {**defaults.MOTION, "proposal": "prior"}, "force": dict(defaults.FORCE),
             "contact": dict(defaults.CONTACT)}
+
+
+def _paper_ekf_params() -> dict:
+    """The paper's parameters with the master's EKF on the paper's textbook hinge."""
+    p = _paper_params()
+    p["force"]["ekf_variant"] = "paper"
+    return p
 
 
 def _base(args) -> dict:
     return dict(scenario=args.scenario, duration=args.duration, preset=args.preset,
-                noise_reading=args.noise_reading, particles=SLAVE_PARTICLES)
+                noise_reading=args.noise_reading, particles=SLAVE_PARTICLES, model_params=_paper_params())
 
 
 def ref_job(args, seed: int, analyse: bool = True) -> dict:

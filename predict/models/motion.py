@@ -10,6 +10,8 @@ from .base import Model
 from .noise import noise_or_gaussian
 
 _EMPTY = np.empty(0)
+#: the PF's importance density: "optimal" (p(x' | x, y), where it has a closed form) or "prior" (the paper's)
+PROPOSALS = ("optimal", "prior")
 
 
 class MotionModel(Model):
@@ -28,8 +30,11 @@ class MotionModel(Model):
     state_names = ("position", "velocity")
 
     def __init__(self, dim=1, q=1.0, sigma=5e-4, obs_noise=None, state_noise=None, step=0.02,
-                 v0=0.1, bin_size=(2e-3, 5e-2), tau_v=None):
+                 v0=0.1, bin_size=(2e-3, 5e-2), tau_v=None, proposal="optimal"):
         super().__init__(dim, noise_or_gaussian(obs_noise, sigma))
+        if proposal not in PROPOSALS:
+            raise ValueError(f"proposal must be one of {PROPOSALS}, got {proposal!r}")
+        self.proposal = proposal
         if not (q > 0 and step > 0 and v0 > 0):
             raise ValueError(f"q, step and v0 must be > 0 (got q={q}, step={step}, v0={v0})")
         if tau_v is not None and not tau_v > 0:
@@ -44,6 +49,21 @@ class MotionModel(Model):
         self._sgn = np.ones(self.dim)
         self._hg = np.zeros(self.dim)
         self.eps = 1.0
+
+    @property
+    def optimal_proposal(self) -> bool:
+        """Whether the PF draws from p(x' | x, y) (closed form only for Gaussian noise, no Levy jumps and
+        the identity output) rather than from the prior, the paper's importance density."""
+        return (self.proposal == "optimal" and self.state_noise is None and self._obs[0] == 0.0
+                and not self._hg.any())
+
+    def propose(self, rng, X, dt, y, lw):
+        """The optimal proposal's draw and weight update (kernels.cv_optimal): the generic PF path's
+        counterpart of the fused step (the same draws)."""
+        out = np.array(X, dtype=float, order="C")
+        kernels.cv_optimal(out, np.asarray(y, dtype=float) - self.obs_mean, self._mats(dt)[2], self.obs_var,
+                           rng.standard_normal(out.size), lw)
+        return out
 
     def _gain(self, dt):
         """(g, e): mean transition p' = p + g v, v' = e v over dt (CV: g = dt, e = 1; with a velocity
