@@ -407,6 +407,7 @@ class MasterConfig:
                                       # by slave.command.CommandReplica) or "position" (our own position)
     command_blend: float = 0.02       # the slave's command blend, for the replica (slave/command.py)
     slave_predictor: str = "pf"       # the slave's predictor in charge, for the replica
+    slave_calibrates: bool = False    # the slave self-calibrates its motion predictors: so does the replica
     render: str = "pf"                # how the force reaches the hand: none | pf | tdpa | mmt (master/render/)
     closed_loop: bool | None = None   # the rendered force acts on the hand; None: the scenario's
                                       # [operator.hand] enabled (lee2010: open, as in the paper)
@@ -456,7 +457,7 @@ class MasterCore:
         if cfg.contact_input not in ("command", "position"):
             raise ValueError(f"contact_input must be 'command' or 'position', got {cfg.contact_input!r}")
         self.replica = CommandReplica(cfg.command_blend, model_params=cfg.model_params.get("motion"),
-                                      slave_predictor=cfg.slave_predictor)
+                                      slave_predictor=cfg.slave_predictor, slave_calibrates=cfg.slave_calibrates)
         self.forward_delay = ForwardDelay()
         self.history = PositionHistory()          # pf_contact's input u over time
         self._truths = 0                    # truths seen (every one_step_every-th is one-step scored)

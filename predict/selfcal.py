@@ -118,6 +118,9 @@ class SelfCalibrating(Predictor):
         got.pop("prediction_rmse", None)
         excited = self._excited = got.pop("excited", True)
         holding = not self.start and not self.refits_applied        # hold-last until now: any fit is better
+        if not excited and not holding and self._params_excited:
+            return                             # a fit at rest never replaces a moving one or the start: the
+                                               # next move may break it
         # the first fit that sees movement replaces one made at rest (whose window, mostly rest, would
         # favour it); otherwise a fit must predict clearly better than the parameters in use
         first_movement = excited and not self._params_excited

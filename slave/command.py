@@ -73,13 +73,16 @@ class CommandReplica:
     """
 
     def __init__(self, blend: float = 0.02, model_params: dict | None = None, max_horizon: float = 0.3,
-                 delay: float = 0.0, slave_predictor: str = "pf"):
+                 delay: float = 0.0, slave_predictor: str = "pf", slave_calibrates: bool = False):
         from predict import make
         kinds = {"pf": "kf", "kf": "kf", "ekf": "ekf", "hold": "hold"}
         if slave_predictor not in kinds:
             raise ValueError(f"slave predictor must be one of {list(kinds)}, got {slave_predictor!r}")
-        self._predictor = make(kinds[slave_predictor], model="motion", dim=4,
-                        **(MOTION_MODEL_PARAMS if model_params is None else model_params))
+        params = dict(MOTION_MODEL_PARAMS if model_params is None else model_params)
+        # a self-calibrating slave fits its model to these very samples: the replica fits them too
+        self._predictor = (make(kinds[slave_predictor], model="motion", dim=4, calibrate=True, start=params)
+                           if slave_calibrates and slave_predictor != "hold" else
+                           make(kinds[slave_predictor], model="motion", dim=4, **params))
         self.blender = CommandBlender(blend)
         self.max_horizon = float(max_horizon)
         self.delay = float(delay)
@@ -95,11 +98,15 @@ class CommandReplica:
         """A motion sample the master sent at (sample time) ``t``."""
         self._pending.append((float(t), np.array(values, dtype=float)))
 
+    def _arrival(self, t: float) -> dict:
+        """The estimated arrival at the slave, for a self-calibrating predictor (its fit's delays)."""
+        return {"arrival": t + self.delay} if hasattr(self._predictor, "fits") else {}
+
     def command(self, now: float) -> np.ndarray | None:
         """The slave's command at ``now`` as far as the master can tell; None before any sample is in."""
         pending, i = self._pending, self._i
         while i < len(pending) and pending[i][0] + self.delay <= now:
-            self._predictor.observe(*pending[i])
+            self._predictor.observe(*pending[i], **self._arrival(pending[i][0]))
             i += 1
         if i > 1024:                    # keep the list short
             del pending[:i]
