@@ -94,7 +94,7 @@ def run(argv=None) -> int:
         contact_input=args.contact_input, command_blend=args.command_blend,
         slave_predictor=args.slave_predictor, render=args.render,
         closed_loop=None if args.loop == "scenario" else args.loop == "closed",
-        calibrate=args.calibrate,
+        calibrate=runtime.calibration(args), slave_calibrates=runtime.calibration(args),
         model_params=runtime.checked(with_param_files, DEFAULT_MODEL_PARAMS, args.params)), t0=t0)
     core.bank.warm_up()
     log.info("sending to %s:%d from %s:%d (%s); scenario %s for %.1f s, predictor %s, seed %d",

@@ -15,17 +15,19 @@ FILTERS = ("pf", "kf", "ekf", "hold", "rls")
 _PF_KEYS = ("resampler", "ess_threshold", "kld_min", "kld_max", "kld_epsilon", "kld_delta")
 
 
-def make(kind: str, model="motion", particles=200, seed=0, dim=1, calibrate: bool = False,
+def make(kind: str, model="motion", particles=200, seed=0, dim=1, calibrate: bool | str = False,
          start: dict | None = None, **params) -> Predictor:
     """A predictor by kind; params go to the model, except the PF's resampling/KLD options.
 
     ``calibrate=True`` wraps it in predict.selfcal.SelfCalibrating: the model's parameters are then
     learned from the stream as it arrives (those given here stay fixed; ``start`` ones are the first
-    guess a fit replaces)."""
+    guess a fit replaces); ``calibrate="background"`` fits on a thread of its own (live loops)."""
+    if calibrate not in (False, True, "background"):
+        raise ValueError(f"calibrate must be False, True or 'background', got {calibrate!r}")
     if calibrate and kind not in ("hold", "rls"):
         from .selfcal import SelfCalibrating
         return SelfCalibrating(lambda **p: make(kind, model, particles, seed, dim, **p), model, dim,
-                               fixed=params, start=start)
+                               fixed=params, start=start, background=calibrate == "background")
     if kind not in FILTERS:
         raise ValueError(f"unknown filter {kind!r}; choose one of {list(FILTERS)}")
     pf_opts = {k: params.pop(k) for k in _PF_KEYS if k in params}

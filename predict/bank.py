@@ -66,7 +66,7 @@ class PredictorBank:
     """Named predictors observing one stream; ``predict_all`` gives each one's estimate."""
 
     def __init__(self, specs: dict[str, PredictorSpec], *, dim: int, particles=200, seed: int = 0,
-                 model_params: dict | None = None, calibrate: bool = False):
+                 model_params: dict | None = None, calibrate: bool | str = False):
         """``calibrate``: every filter learns its model's parameters from the stream, starting from
         ``model_params`` (predict/selfcal.py); otherwise ``model_params`` are used as they are."""
         self.specs = dict(specs)
@@ -76,7 +76,7 @@ class PredictorBank:
             params = dict(model_params or {}).get(spec.model, {})
             opts = {"particles": particles} if spec.kind == "pf" else {}
             if calibrate:
-                opts.update(calibrate=True, start=params)
+                opts.update(calibrate=calibrate, start=params)
             else:
                 opts.update(params)
             self.predictors[name] = make(spec.kind, model=spec.model, dim=dim,

@@ -72,7 +72,7 @@ def ou_transition(dt: np.ndarray, q: float, tau: float):
     return tau * e1, np.exp(-dt / tau), q00, q01, q11
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)           # nogil: a background fit (selfcal) leaves the loop thread free
 def _kf_run(y, g, e, q00, q01, q11, x_out):
     """Kalman filter (H = [1 0], R = 1) per axis over samples y (N, D) with per-gap transitions;
     x_out (N, D, 2) gets the filtered state after each sample. Returns (sum of nu^2/S, count)."""
@@ -210,15 +210,22 @@ def fit_contact(y, u, sigma: float | None = None) -> dict:
     y, u = y.reshape(len(y), -1), u.reshape(len(u), -1)
     if sigma is None:
         sigma = float(np.median(np.abs(np.diff(y, axis=0)))) / (0.6745 * math.sqrt(2)) or 1e-3   # MAD of noise
-    side, slopes, caps, explained = [], [], [], []
+    side, slopes, caps, explained, misfits = [], [], [], [], []
     for a in range(y.shape[1]):
         on = np.abs(y[:, a]) > CONTACT_SDS * sigma
         if on.sum() < 20 or np.ptp(u[on, a]) <= 0:
             side.append(0.0)
             continue
         coef = np.polyfit(u[on, a], y[on, a], 1)
-        k = coef[0]
+        # once more without the outliers: one noise spike beyond the threshold in free space, centimetres
+        # from a stiff wall whose contacts span a millimetre of u, would set the slope by itself
         resid = y[on, a] - np.polyval(coef, u[on, a])
+        inlier = np.abs(resid) <= 4 * max(sigma, 1.4826 * float(np.median(np.abs(resid))))
+        if inlier.sum() >= 20 and not inlier.all():
+            on[np.flatnonzero(on)[~inlier]] = False
+            coef = np.polyfit(u[on, a], y[on, a], 1)
+            resid = y[on, a] - np.polyval(coef, u[on, a])
+        k = coef[0]
         if 1.0 - np.var(resid) / np.var(y[on, a]) < MIN_R2:
             side.append(0.0)                             # the force does not follow u: a level, not a hinge
             continue
@@ -227,6 +234,7 @@ def fit_contact(y, u, sigma: float | None = None) -> dict:
         side.append(math.nan if not off.any() else 1.0 if np.median(u[on, a]) > np.median(u[off, a]) else -1.0)
         slopes.append(k)
         explained.append(on.sum() * (np.var(y[on, a]) - np.var(resid)))
+        misfits.append(_effective_misfit(resid, np.flatnonzero(on)))
         caps.append(force_cap(y[on, a], u[on, a], sigma))
     if not slopes:                                       # free space so far: nothing known of any wall
         return {"sign": 1.0, "sigma": sigma, "contact": False}
@@ -238,9 +246,23 @@ def fit_contact(y, u, sigma: float | None = None) -> dict:
     k_main = slopes[main]
     stiff = abs(k_main)
     knee = sigma / stiff                      # the penetration at which the force reaches the noise
-    return {"sign": -1.0 if k_main > 0 else 1.0, "side": tuple(side), "sigma": sigma, "contact": True,
+    # the PF's likelihood width: the sensor's noise, or the hinge's misfit where the force is no exact
+    # hinge of u (an arm that lags its command, impact ringing), whichever is larger
+    return {"sign": -1.0 if k_main > 0 else 1.0, "side": tuple(side), "sigma": max(sigma, misfits[main]),
+            "contact": True,
             "k_min": stiff / STIFFNESS_SPREAD, "k_max": stiff * STIFFNESS_SPREAD, "f_max": caps[main],
             "eps": KNEE_WIDTH * knee, "q_c": WALK_C * knee ** 2, "q_b": WALK_B * sigma ** 2}
+
+
+def _effective_misfit(resid, rows) -> float:
+    """The hinge's misfit as a likelihood width: its sd, widened by sqrt((1 + rho) / (1 - rho)) for the
+    lag-1 autocorrelation rho of the residuals of consecutive samples (an AR(1)'s variance inflation:
+    correlated misfit carries fewer independent samples than it has rows; rho clipped to [0, 0.95])."""
+    nxt = np.flatnonzero(np.diff(rows) == 1)
+    if nxt.size < 10:
+        return float(np.std(resid))
+    rho = float(np.clip(np.corrcoef(resid[nxt], resid[nxt + 1])[0, 1], 0.0, 0.95))
+    return float(np.std(resid)) * math.sqrt((1 + rho) / (1 - rho))
 
 
 def force_cap(f, u, sigma: float) -> float:

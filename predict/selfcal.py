@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import collections
 import math
+import os
 
 import numpy as np
 
@@ -30,11 +31,60 @@ FITTED = {"motion": ("q", "tau_v", "sigma"), "force": ("q", "tau_v", "sigma", "s
           "contact": ("side", "sigma", "k_min", "k_max", "f_max", "eps", "q_c", "q_b")}
 
 
+_REFIT_THREAD = None
+#: the last few fits, by model and samples: the filters of one bank (pf, kf, ekf on one stream) see the
+#: same samples at the same counts, so each fit is made once (a fit is a pure function of them)
+_FITS: collections.OrderedDict = collections.OrderedDict()
+_FITS_KEPT = 8
+
+
+def _fitted(model: str, hist, t, y, a) -> dict | None:
+    """The model's fit of the samples (a fresh dict), or None while there are too few."""
+    key = (model, len(hist), t[0], t[-1], float(a.sum()), float(y.sum()), y[-1].tobytes(), hist[-1][2] is None)
+    if key not in _FITS:
+        try:
+            if model == "contact":
+                got = None if hist[0][2] is None else fit.fit_contact(y, np.array([h[2] for h in hist]))
+            elif model == "force":
+                got = fit.fit_force(t, y, a)
+            else:
+                got = fit.fit_dynamics(t, y, a)
+        except ValueError:                     # too few samples yet
+            got = None
+        _FITS[key] = got
+        while len(_FITS) > _FITS_KEPT:
+            _FITS.popitem(last=False)
+    got = _FITS[key]
+    return None if got is None else dict(got)
+
+
+def _refit_thread():
+    """The one worker thread background fits run on (made at the first one)."""
+    global _REFIT_THREAD
+    if _REFIT_THREAD is None:
+        from concurrent.futures import ThreadPoolExecutor
+        _REFIT_THREAD = ThreadPoolExecutor(max_workers=1, thread_name_prefix="selfcal-refit",
+                                           initializer=_idle_priority)
+    return _REFIT_THREAD
+
+
+def _idle_priority() -> None:
+    """Run the refit thread only on idle CPU: a thread inherits its creator's policy, and a SCHED_FIFO
+    loop's fitting thread would otherwise take the cores from the loops (Linux; elsewhere a no-op)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass
+
+
 class SelfCalibrating(Predictor):
     def __init__(self, build, model: str, dim: int, fixed: dict | None = None, *, start: dict | None = None,
-                 refit_s: float = 2.0, keep: int = 5000, relative_change: float = 0.2):
+                 refit_s: float = 2.0, keep: int = 5000, relative_change: float = 0.2, background: bool = False):
         """``build(**params)`` makes the inner filter; ``fixed`` are the user's parameters (kept),
-        ``start`` the ones to begin with until a fit replaces them (e.g. calibrated defaults)."""
+        ``start`` the ones to begin with until a fit replaces them (e.g. calibrated defaults).
+        ``background``: fits run on a refit thread, so a live loop never waits for one (10-200 ms); the
+        result is adopted at the first sample after it is done (not reproducible to the sample: the
+        offline runs and replay fit inline)."""
         if model not in FITTED:
             raise ValueError(f"self-calibration knows models {sorted(FITTED)}, not {model!r}")
         self._build_fn, self.model, self.dim = build, model, dim
@@ -52,6 +102,8 @@ class SelfCalibrating(Predictor):
         self._seen, self._next_count, self._next_fit = 0, FIRST_FIT, None
         self._excited = True                   # the last fit saw movement beyond the noise
         self._params_excited = True            # the parameters in use came from such a fit (or the user)
+        self.background = bool(background)
+        self._job, self._since = None, []      # the background fit running, and the samples since it began
         self.inner = build(**self.start, **self.fixed)
 
     # -- the Predictor protocol -------------------------------------------------
@@ -62,8 +114,11 @@ class SelfCalibrating(Predictor):
     def observe(self, sample_time, value, u=None, arrival: float | None = None) -> bool:
         y = np.asarray(value, dtype=float).reshape(self.dim)
         arrival = max(sample_time, self._now) if arrival is None else arrival
-        self._hist.append((float(sample_time), y.copy(), None if u is None else np.asarray(u, float).copy(),
-                           float(arrival)))
+        sample = (float(sample_time), y.copy(), None if u is None else np.asarray(u, float).copy(), float(arrival))
+        self._hist.append(sample)
+        if self._job is not None:
+            self._since.append(sample)
+            self._poll()
         ok = self.inner.observe(sample_time, self.sign * y, u)
         if ok:
             self._newest = y
@@ -72,9 +127,10 @@ class SelfCalibrating(Predictor):
         if self._seen >= self._next_count or (self._next_fit is not None and sample_time >= self._next_fit):
             self._next_count = 2 * self._seen
             self._refit()
-            # until a fit took (contact: until it has seen a contact), look again soon
-            # (or while the stream has not moved beyond its noise: the first movement must be fitted soon)
-            settled = self.refits_applied and self._excited and (self.model != "contact" or self.contact_seen)
+            # until a fit took or the start parameters held against one (contact: until it has seen a
+            # contact), or while the stream has not moved beyond its noise, look again soon
+            settled = ((self.refits_applied or self.start) and self._excited
+                       and (self.model != "contact" or self.contact_seen))
             self._next_fit = sample_time + (self.refit_s if settled else self.refit_s / 8)
         return ok
 
@@ -90,6 +146,7 @@ class SelfCalibrating(Predictor):
         self._hist.clear()
         self._now = -math.inf
         self._seen, self._next_count, self._next_fit = 0, FIRST_FIT, None
+        self._job, self._since = None, []      # a background fit still running is forgotten
         self.inner.reset()
 
     def diagnostics(self) -> dict:
@@ -99,49 +156,87 @@ class SelfCalibrating(Predictor):
 
     # -- fitting ---------------------------------------------------------------
     def _refit(self) -> None:
-        t = np.array([h[0] for h in self._hist])
-        y = np.array([h[1] for h in self._hist])
-        a = np.array([h[3] for h in self._hist])
-        try:
-            if self.model == "contact":
-                if self._hist[0][2] is None:
-                    return
-                got = fit.fit_contact(y, np.array([h[2] for h in self._hist]))
-            elif self.model == "force":
-                got = fit.fit_force(t, y, a)
-            else:
-                got = fit.fit_dynamics(t, y, a)
-        except ValueError:                     # too few samples yet
+        """Fit the kept samples; inline, or (background) on the refit thread, adopted when it is done."""
+        if not self.background:
+            decision = self._decide(self._hist)
+            if decision is not None:
+                self._adopt(decision, self._rebuilt(decision, self._hist), ())
             return
-        self.fits += 1
+        if self._job is None:
+            hist = list(self._hist)
+            self._job = _refit_thread().submit(lambda: self._work(hist))
+            self._since = []
+
+    def _work(self, hist):
+        """On the refit thread: the decision and, if it changes the model, the rebuilt filter (the loop
+        thread changes none of what this reads until it adopts the result)."""
+        decision = self._decide(hist)
+        return decision, None if decision is None else self._rebuilt(decision, hist)
+
+    def _poll(self) -> None:
+        """Adopt a finished background fit, with the samples that arrived while it ran."""
+        job = self._job
+        if job is not None and job.done():
+            self._job = None
+            decision, inner = job.result()
+            if decision is not None:
+                self._adopt(decision, inner, self._since)
+            self._since = []
+
+    def _decide(self, hist) -> dict | None:
+        """What a fit of ``hist`` changes: None without a fit (too few samples); else the fit's flags and,
+        under "params", the parameters to rebuild with (None: keep the ones in use). Reads, never writes."""
+        t = np.array([h[0] for h in hist])
+        y = np.array([h[1] for h in hist])
+        a = np.array([h[3] for h in hist])
+        got = _fitted(self.model, hist, t, y, a)
+        if got is None:
+            return None
         cost = got.pop("cost", None)
         got.pop("prediction_rmse", None)
-        excited = self._excited = got.pop("excited", True)
+        excited = got.pop("excited", True)
+        keep = {"excited": excited, "contact_seen": self.contact_seen, "params": None}
         holding = not self.start and not self.refits_applied        # hold-last until now: any fit is better
         if not excited and not holding and self._params_excited:
-            return                             # a fit at rest never replaces a moving one or the start: the
+            return keep                        # a fit at rest never replaces a moving one or the start: the
                                                # next move may break it
         # the first fit that sees movement replaces one made at rest (whose window, mostly rest, would
         # favour it); otherwise a fit must predict clearly better than the parameters in use
         first_movement = excited and not self._params_excited
         if cost is not None and not holding and not first_movement and not self._better(cost, t, y, a):
-            return                             # the parameters in use predict as well: keep them
+            return keep                        # the parameters in use predict as well: keep them
         sign = got.pop("sign", self.sign)
         if self.contact_seen and not got.get("contact", True):
-            return                             # contact seen before, none in the recent samples: keep the model
-        self.contact_seen = got.pop("contact", self.contact_seen)
+            return keep                        # contact seen before, none in the recent samples: keep the model
+        keep["contact_seen"] = got.pop("contact", self.contact_seen)
         new = {k: v for k, v in got.items() if k in FITTED[self.model] and k not in self.fixed}
         if self.model == "contact" and "side" in new and "side" in self.params:
             # a contact axis once found stays one (a window may hold too little of it to show again)
             new["side"] = tuple(o if n == 0 else n for n, o in zip(new["side"], self.params["side"]))
         if sign == self.sign and not self._changed(new):
+            return keep
+        return {**keep, "params": new, "sign": sign}
+
+    def _rebuilt(self, decision: dict, hist):
+        """A filter with the decision's parameters that has seen ``hist`` (None: nothing to rebuild)."""
+        if decision["params"] is None:
+            return None
+        inner = self._build_fn(**{**self.start, **self.fixed, **decision["params"]})
+        for ts, yy, uu, _ in hist:             # the recent samples, into the rebuilt filter
+            inner.observe(ts, decision["sign"] * yy, uu)
+        return inner
+
+    def _adopt(self, decision: dict, inner, since) -> None:
+        self.fits += 1
+        self._excited, self.contact_seen = decision["excited"], decision["contact_seen"]
+        if inner is None:
             return
-        self.sign, self.params = sign, new
-        self._params_excited = excited
+        self.sign, self.params = decision["sign"], decision["params"]
+        self._params_excited = decision["excited"]
         self.refits_applied += 1
-        self.inner = self._build_fn(**{**self.start, **self.fixed, **new})
-        for ts, yy, uu, _ in self._hist:       # the recent samples, into the rebuilt filter
-            self.inner.observe(ts, self.sign * yy, uu)
+        for ts, yy, uu, _ in since:            # what arrived while a background fit ran
+            inner.observe(ts, self.sign * yy, uu)
+        self.inner = inner
 
     def _better(self, cost: float, t, y, a) -> bool:
         """Whether fitted dynamics predict the recent samples clearly (5 %) better, at their own delays,

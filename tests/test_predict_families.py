@@ -63,7 +63,7 @@ def test_contact_in_either_sign_convention_beats_hold_last():
             signs.append(p.contact_seen and p.sign == sign)
     print("contact PF / hold:", np.round(ratios, 2))
     assert all(signs), signs                            # contact seen, the sign convention detected
-    # measured on these seeds: median 0.10, max 0.26 (tuning seeds 1000-1014: median 0.105, max 0.35)
+    # measured on these seeds: median 0.10, max 0.13 (tuning seeds 1000-1014: median 0.112, max 0.35)
     assert max(ratios) <= 0.35, ratios
 
 
@@ -135,3 +135,68 @@ def test_the_input_aware_baseline_stands_beside_the_pf():
         rls.append(score(HingeRLS(3), s, warmup=learned) / score(make("hold", dim=3), s, warmup=learned))
     print("contact RLS hinge / hold:", np.round(rls, 2))
     assert np.median(rls) < 0.2                  # measured: median 0.045, max 0.06 (an exact hinge: its model)
+
+
+def _fed(p, s, upto=None):
+    order = np.argsort(s.arrival, kind="stable")[:upto]
+    for r in order:
+        p.observe(s.t[r], s.y[r], arrival=s.arrival[r])
+    return order
+
+
+def test_a_background_fit_is_adopted_with_the_samples_that_came_meanwhile():
+    """calibrate='background' (the live processes): the same fit as inline, made on the refit thread
+    and adopted at a later sample; the loop thread never runs it."""
+    import threading
+    import time
+    from predict import fit, selfcal
+    s = motion_stream(2001, duration=6.0)
+    inline = make("kf", model="motion", dim=3, calibrate=True)
+    _fed(inline, s)
+    threads, orig = set(), fit.fit_dynamics
+
+    def spy(*a, **k):
+        threads.add(threading.current_thread().name)
+        return orig(*a, **k)
+    fit.fit_dynamics = spy
+    selfcal._FITS.clear()                   # inline made these very fits: the cache would answer
+    try:
+        bg = make("kf", model="motion", dim=3, calibrate="background")
+        order = _fed(bg, s)
+        deadline = time.monotonic() + 30
+        while bg._job is not None and time.monotonic() < deadline:     # the last fit: wait, then adopt
+            time.sleep(0.01)
+            bg._poll()
+    finally:
+        fit.fit_dynamics = orig
+    assert bg.refits_applied >= 1 and bg._job is None
+    assert threads and all(n.startswith("selfcal-refit") for n in threads), threads
+    assert bg.inner.last_sample_time == s.t[order].max()                # nothing lost in the swap
+    # a model as good as inline's at the stream's delays (its fits land at other samples: other numbers)
+    cost = {name: fit.dynamics_cost(s.t, s.y, s.arrival, p.params["q"], p.params["tau_v"], p.params["sigma"])
+            for name, p in (("background", bg), ("inline", inline))}
+    assert cost["background"] < 1.25 * cost["inline"], (cost, bg.params, inline.params)
+
+
+def test_the_filters_of_one_stream_share_each_fit():
+    """pf, kf and ekf fed the same samples (a PredictorBank) fit as often as one of them alone, and agree."""
+    from predict import fit, selfcal
+    s = motion_stream(2002, duration=4.0)
+    calls, orig = [], fit.fit_dynamics
+
+    def run(kinds):
+        selfcal._FITS.clear()
+        calls.clear()
+        ps = [make(kind, model="motion", dim=3, calibrate=True) for kind in kinds]
+        for r in np.argsort(s.arrival, kind="stable"):
+            for p in ps:
+                p.observe(s.t[r], s.y[r], arrival=s.arrival[r])
+        return ps, len(calls)
+    fit.fit_dynamics = lambda *a, **k: calls.append(1) or orig(*a, **k)
+    try:
+        (alone,), n_alone = run(("kf",))
+        ps, n_three = run(("pf", "kf", "ekf"))
+    finally:
+        fit.fit_dynamics = orig
+    assert n_three == n_alone >= alone.fits > 0
+    assert ps[0].params == ps[1].params == ps[2].params == alone.params

@@ -72,8 +72,8 @@ def mean_ci(values, level: float = 0.95) -> dict:
 
 def _paper_params() -> dict:
     """The defaults, with the slave's motion PF drawing from the prior, the paper's importance density
-    (the default elsewhere is the locally optimal one: docs/predict.md): the tables reproduce the
-    paper's filter."""
+    (the default elsewhere is the locally optimal one: docs/predict.md); with no self-calibration
+    (_base), the tables reproduce the paper's fixed-parameter filters."""
     from predict import defaults
     return {"motion": {**defaults.MOTION, "proposal": "prior"}, "force": dict(defaults.FORCE),
             "contact": dict(defaults.CONTACT)}
@@ -87,7 +87,7 @@ def _paper_ekf_params() -> dict:
 
 
 def _base(args) -> dict:
-    return dict(scenario=args.scenario, duration=args.duration, preset=args.preset,
+    return dict(scenario=args.scenario, duration=args.duration, preset=args.preset, calibrate=False,
                 noise_reading=args.noise_reading, particles=SLAVE_PARTICLES, model_params=_paper_params())
 
 

@@ -49,6 +49,8 @@ class OfflineConfig:
     master: dict = field(default_factory=dict)   # e.g. {"predictors": ("hold",), "contact_input": "position"}
     slave: dict = field(default_factory=dict)    # e.g. {"predictors": ("pf", "hold"), "feedforward": "model"}
     noise_reading: str = "sensor"           # how the paper's Gamma(2, 3) enters: NOISE_READINGS below
+    calibrate: bool = False                 # both sides' predictors (and the master's command replica) learn
+                                            # their parameters from the stream, inline (predict/selfcal.py)
 
 
 #: The readings of the paper's Gamma noise (docs/results/noise-reading.md):
@@ -104,9 +106,10 @@ def build_cores(cfg: OfflineConfig):
         sc = dataclasses.replace(sc, duration=float(cfg.duration))
     sc, model_params = _noise_reading(sc, cfg)
     common = dict(particles=cfg.particles, seed=cfg.seed, command_blend=cfg.command_blend,
-                  model_params=model_params, record_series=cfg.keep_series)
+                  model_params=model_params, record_series=cfg.keep_series, calibrate=cfg.calibrate)
+    slave_calibrates = cfg.slave.get("calibrate", cfg.calibrate)
     master = MasterCore(sc, MasterConfig.from_scenario(
-        sc, noise=cfg.noise, **{**common, "predictor": cfg.master_predictor,
+        sc, noise=cfg.noise, **{**common, "predictor": cfg.master_predictor, "slave_calibrates": slave_calibrates,
                                 "slave_predictor": cfg.slave_predictor, **cfg.master}))
     slave = SlaveCore(SlaveConfig.from_scenario(
         sc, noise=cfg.noise, **{**common, "predictor": cfg.slave_predictor, **cfg.slave}))
@@ -194,8 +197,9 @@ def parse_args(argv):
     p.add_argument("--up", help="netem spec master -> slave (overrides --preset), e.g. 'delay 20ms 2ms'")
     p.add_argument("--down", help="netem spec slave -> master (overrides --preset)")
     p.add_argument("--no-noise", action="store_true", help="turn the scenario's sensor noise off")
-    p.add_argument("--calibrate", action="store_true",
-                   help="both sides' predictors learn their parameters from the stream (predict/selfcal.py)")
+    p.add_argument("--calibrate", choices=("on", "off"), default="off",
+                   help="both sides' predictors learn their parameters from the stream (predict/selfcal.py; "
+                        "default off: on lee2010 it costs, docs/predict.md#self-calibration)")
     p.add_argument("--summary-json", metavar="FILE", help="write the whole result here")
     p.add_argument("--bench", type=int, default=0, metavar="N",
                    help="time one first run and N warm runs (seeds seed+1 ... seed+N) and print the figures")
@@ -209,7 +213,7 @@ def _config(a, seed: int) -> OfflineConfig:
     preset = None if (a.up or a.down) else a.preset
     return OfflineConfig(scenario=a.scenario, seed=seed, particles=a.particles, duration=a.duration,
                          preset=preset, up=a.up, down=a.down, noise=not a.no_noise,
-                         master={"calibrate": a.calibrate}, slave={"calibrate": a.calibrate})
+                         calibrate=a.calibrate == "on")
 
 
 def _headline(r: dict) -> str:

@@ -124,11 +124,22 @@ def add_common_args(p: argparse.ArgumentParser, default_predictor: str, predicto
     p.add_argument("--params", action="append", metavar="FILE.toml", default=None,
                    help="model parameters from `python -m predict fit` (repeatable; each file names its model) "
                         "instead of the calibrated defaults")
-    p.add_argument("--calibrate", action="store_true",
+    p.add_argument("--calibrate", choices=("on", "off"), default="off",
                    help="the predictors learn their models' parameters from the stream as it arrives, starting "
-                        "from the defaults (predict/selfcal.py; off by default: docs/predict.md says why)")
+                        "from the defaults, fitting on an idle-priority thread (predict/selfcal.py; default off: "
+                        "on lee2010 it costs, docs/predict.md#self-calibration; give master and slave the same: "
+                        "the master rebuilds the slave's command)")
     p.add_argument("--realtime", action="store_true", help="ask for SCHED_FIFO (says so when not permitted)")
     p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+
+
+def calibration(args) -> bool | str:
+    """--calibrate as the cores take it: live, the fits run in the background (a loop never waits),
+    and the interpreter hands the GIL back to the loop thread after 0.2 ms instead of 5 ms."""
+    if args.calibrate != "on":
+        return False
+    sys.setswitchinterval(2e-4)
+    return "background"
 
 
 def start(args, process: str, load_scenario):
