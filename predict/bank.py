@@ -83,6 +83,8 @@ class PredictorBank:
                                          seed=component_seed(seed, name), **opts)
         # (name, predictor, takes u) once: the per-sample loops then do no lookups
         self._members = [(name, p, self.specs[name].uses_input) for name, p in self.predictors.items()]
+        # the per-sample loop's view: which take the arrival time (self-calibrating ones fit with it)
+        self._hot = [(name, p, hasattr(p, "fits"), uses_input) for name, p, uses_input in self._members]
         self._any_input = any(uses_input for _, _, uses_input in self._members)
         self.accepted = 0
         self.ignored = 0
@@ -95,16 +97,18 @@ class PredictorBank:
     def last_sample_time(self) -> float | None:
         return self._members[0][1].last_sample_time
 
-    def observe(self, t: float, value, u=None) -> bool:
-        """Feed one sample (sample time ``t``) to every predictor; False if it was too old."""
+    def observe(self, t: float, value, u=None, arrival: float | None = None) -> bool:
+        """Feed one sample (sample time ``t``, arrived at ``arrival``) to every predictor; False if it
+        was too old."""
         checked = self._members[0][1]._checked(t, value, u if self._any_input else None)   # once for all
         if checked is None:     # non-finite: each predictor counts it, or takes it if it ignores u
-            ok = any([p.observe(t, value, u if uses_input else None) for _, p, uses_input in self._members])
+            ok = any([p.observe(t, value, u if uses_input else None, arrival) for _, p, uses_input in self._members])
         else:
             tt, y, uu = checked
             ok = False
-            for _, p, uses_input in self._members:
-                if p._observe_checked(tt, y, uu if uses_input else None):
+            for _, p, calibrating, uses_input in self._hot:
+                if (p._observe_checked(tt, y, uu if uses_input else None, arrival) if calibrating
+                        else p._observe_checked(tt, y, uu if uses_input else None)):
                     ok = True
         if ok:
             self.accepted += 1

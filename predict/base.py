@@ -40,8 +40,9 @@ class Predictor:
             raise ValueError(f"{what} has {a.shape[0]} values, the predictor has dim={self.dim}")
         return a
 
-    def observe(self, sample_time: float, value, u=None) -> bool:
-        """Feed one sample stamped with its sampling time; False if ignored (old/duplicate/non-finite)."""
+    def observe(self, sample_time: float, value, u=None, arrival: float | None = None) -> bool:
+        """Feed one sample stamped with its sampling time; False if ignored (old/duplicate/non-finite).
+        ``arrival`` (when it came) matters only to a self-calibrating predictor (predict/selfcal.py)."""
         checked = self._checked(sample_time, value, u)
         if checked is None:
             self._counts["nonfinite"] += 1

@@ -152,7 +152,7 @@ def contact_stream(seed: int, duration: float = 8.0, stiffness: float | None = N
                         "peak_n": depth_n, "delay_mean_s": float(d.mean()), "first_contact_s": first})
 
 
-def score(predictor, s: Stream, dims=slice(0, 3), warmup: float = 1.0, calibrated: bool = False) -> float:
+def score(predictor, s: Stream, dims=slice(0, 3), warmup: float = 1.0) -> float:
     """Full-delay RMSE of ``predictor`` on ``s``: at each tick, predict the truth from what has arrived
     by then (the 3-D Euclidean error), after ``warmup`` seconds."""
     order = np.argsort(s.arrival, kind="stable")
@@ -165,10 +165,7 @@ def score(predictor, s: Stream, dims=slice(0, 3), warmup: float = 1.0, calibrate
         while j < order.size and s.arrival[order[j]] <= now:
             r = order[j]
             u_r = None if us is None else us[r]
-            if calibrated:
-                predictor.observe(s.t[r], s.y[r], u_r, arrival=s.arrival[r])
-            else:
-                predictor.observe(s.t[r], s.y[r], u_r)
+            predictor.observe(s.t[r], s.y[r], u_r, arrival=s.arrival[r])
             j += 1
         if predictor.last_sample_time is None or now < warmup:
             continue
@@ -206,7 +203,7 @@ def run(a: argparse.Namespace) -> int:
                 print(f"seed {seed}: no contact in this stream")
                 continue
             pf = score(make("pf", model="contact", dim=3, particles=a.particles, seed=seed, calibrate=True), s,
-                       calibrated=True, warmup=learned)
+                       warmup=learned)
             rls = score(make("rls", model="contact", dim=3), s, warmup=learned)
             hold = score(make("hold", dim=3), s, warmup=learned)
             rows.append((seed, pf / hold, s.info))
@@ -214,8 +211,7 @@ def run(a: argparse.Namespace) -> int:
                   f"{rls:.3g} N, hold {hold:.3g} N; PF/hold {pf / hold:.2f}, RLS/hold {rls / hold:.2f}  {s.info}")
         else:
             s = motion_stream(seed, tremor_only=a.kind == "tremor")
-            pf = score(make("pf", model="motion", dim=3, particles=a.particles, seed=seed, calibrate=True), s,
-                       calibrated=True)
+            pf = score(make("pf", model="motion", dim=3, particles=a.particles, seed=seed, calibrate=True), s)
             hold = score(make("hold", dim=3), s)
             kf, q = best_cv_kf(s)
             rows.append((seed, pf / kf, s.info))

@@ -56,6 +56,10 @@ WALK_C = 1.0               # the contact location's random walk q_c, in knees^2 
 WALK_B = 1.0               # a level's random walk q_b, in noise variances per second
 #: with no plateau seen, the force cap is this many times the peak seen (harder presses may come)
 CAP_HEADROOM = 3.0
+#: the misfit's autocorrelation widens the likelihood by at most sqrt((1 + 0.6) / (1 - 0.6)) = 2 (chosen
+#: on lee2010's calibration seeds 0-5 closed loop and 100-105 open: 0.95 gave 0.509 and 0.616 of
+#: hold-last, 0.8 0.491 and 0.611, 0.6 0.479 and 0.602; the families' misfit is white)
+MAX_MISFIT_RHO = 0.6
 
 
 def ou_transition(dt: np.ndarray, q: float, tau: float):
@@ -257,11 +261,12 @@ def fit_contact(y, u, sigma: float | None = None) -> dict:
 def _effective_misfit(resid, rows) -> float:
     """The hinge's misfit as a likelihood width: its sd, widened by sqrt((1 + rho) / (1 - rho)) for the
     lag-1 autocorrelation rho of the residuals of consecutive samples (an AR(1)'s variance inflation:
-    correlated misfit carries fewer independent samples than it has rows; rho clipped to [0, 0.95])."""
+    correlated misfit carries fewer independent samples than it has rows). rho is clipped to
+    [0, MAX_MISFIT_RHO]: at most a factor 2."""
     nxt = np.flatnonzero(np.diff(rows) == 1)
     if nxt.size < 10:
         return float(np.std(resid))
-    rho = float(np.clip(np.corrcoef(resid[nxt], resid[nxt + 1])[0, 1], 0.0, 0.95))
+    rho = float(np.clip(np.corrcoef(resid[nxt], resid[nxt + 1])[0, 1], 0.0, MAX_MISFIT_RHO))
     return float(np.std(resid)) * math.sqrt((1 + rho) / (1 - rho))
 
 

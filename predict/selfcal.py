@@ -64,15 +64,19 @@ def _refit_thread():
     if _REFIT_THREAD is None:
         from concurrent.futures import ThreadPoolExecutor
         _REFIT_THREAD = ThreadPoolExecutor(max_workers=1, thread_name_prefix="selfcal-refit",
-                                           initializer=_idle_priority)
+                                           initializer=_low_priority)
     return _REFIT_THREAD
 
 
-def _idle_priority() -> None:
-    """Run the refit thread only on idle CPU: a thread inherits its creator's policy, and a SCHED_FIFO
-    loop's fitting thread would otherwise take the cores from the loops (Linux; elsewhere a no-op)."""
+def _low_priority() -> None:
+    """The refit thread at the lowest normal priority: a thread inherits its creator's policy, and a
+    SCHED_FIFO loop's fitting thread would otherwise take the cores from the loops. Not SCHED_IDLE: a
+    starved thread that holds the GIL stalls the loop thread waiting for it, and its fits land
+    seconds late (Linux; elsewhere a no-op)."""
+    import threading
     try:
-        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
     except (AttributeError, OSError):
         pass
 
@@ -104,6 +108,7 @@ class SelfCalibrating(Predictor):
         self._params_excited = True            # the parameters in use came from such a fit (or the user)
         self.background = bool(background)
         self._job, self._since = None, []      # the background fit running, and the samples since it began
+        self._lag = 0.0
         self.inner = build(**self.start, **self.fixed)
 
     # -- the Predictor protocol -------------------------------------------------
@@ -152,6 +157,8 @@ class SelfCalibrating(Predictor):
     def diagnostics(self) -> dict:
         d = dict(self.inner.diagnostics())
         d.update(fits=self.fits, refits_applied=self.refits_applied, fitted=dict(self.params), sign=self.sign)
+        if self.background:
+            d["refit_lag_s"] = self._lag       # the longest a background fit took, in sample time
         return d
 
     # -- fitting ---------------------------------------------------------------
@@ -206,8 +213,9 @@ class SelfCalibrating(Predictor):
         if cost is not None and not holding and not first_movement and not self._better(cost, t, y, a):
             return keep                        # the parameters in use predict as well: keep them
         sign = got.pop("sign", self.sign)
-        if self.contact_seen and not got.get("contact", True):
-            return keep                        # contact seen before, none in the recent samples: keep the model
+        if not got.get("contact", True) and (self.contact_seen or self.start):
+            return keep                        # no contact in the samples: nothing to say against the model in
+                                               # use (a free-space noise level is no contact model's width)
         keep["contact_seen"] = got.pop("contact", self.contact_seen)
         new = {k: v for k, v in got.items() if k in FITTED[self.model] and k not in self.fixed}
         if self.model == "contact" and "side" in new and "side" in self.params:
@@ -228,6 +236,8 @@ class SelfCalibrating(Predictor):
 
     def _adopt(self, decision: dict, inner, since) -> None:
         self.fits += 1
+        if since:                              # a background fit: how late it landed (diagnostics)
+            self._lag = max(self._lag, since[-1][0] - since[0][0])
         self._excited, self.contact_seen = decision["excited"], decision["contact_seen"]
         if inner is None:
             return
@@ -271,5 +281,5 @@ class SelfCalibrating(Predictor):
     def _checked(self, sample_time, value, u):
         return self.inner._checked(sample_time, value, u)
 
-    def _observe_checked(self, t, y, u) -> bool:
-        return self.observe(t, y, u)
+    def _observe_checked(self, t, y, u, arrival=None) -> bool:
+        return self.observe(t, y, u, arrival)

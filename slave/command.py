@@ -99,15 +99,11 @@ class CommandReplica:
         """A motion sample the master sent at (sample time) ``t``."""
         self._pending.append((float(t), np.array(values, dtype=float)))
 
-    def _arrival(self, t: float) -> dict:
-        """The estimated arrival at the slave, for a self-calibrating predictor (its fit's delays)."""
-        return {"arrival": t + self.delay} if hasattr(self._predictor, "fits") else {}
-
     def command(self, now: float) -> np.ndarray | None:
         """The slave's command at ``now`` as far as the master can tell; None before any sample is in."""
         pending, i = self._pending, self._i
         while i < len(pending) and pending[i][0] + self.delay <= now:
-            self._predictor.observe(*pending[i], **self._arrival(pending[i][0]))
+            self._predictor.observe(*pending[i], arrival=now)      # taken in now, as the slave takes it
             i += 1
         if i > 1024:                    # keep the list short
             del pending[:i]

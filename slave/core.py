@@ -63,7 +63,7 @@ class SlaveConfig:
     predictors: tuple[str, ...] | None = None   # subset of pf, kf, ekf, hold (default all)
     command_blend: float = 0.02       # s over which a new sample's jump of the estimate is spread (slave/command.py)
     record_series: bool = False       # keep every prediction and truth row (offline figures; unbounded)
-    calibrate: bool | str = False          # the predictors learn their models' parameters from the stream,
+    calibrate: bool | str = True           # the predictors learn their models' parameters from the stream,
                                       # starting from model_params (predict/selfcal.py)
     feedforward: str = "auto"         # arm velocity feed-forward: "model" (the predictor's slope),
                                       # "command" (the world differentiates the command) or "auto"
@@ -187,7 +187,7 @@ class SlaveCore:
             one = self.bank.predict_all(sample_time) if last is not None and sample_time > last else None
             self.evaluator.add_truth(sample_time, truth, arrival, one_step=one)
             self.tracking.on_truth(sample_time, truth)
-        accepted = self.bank.observe(sample_time, values)
+        accepted = self.bank.observe(sample_time, values, arrival=arrival)
         if accepted:
             self.last_arrival = arrival if self.last_arrival is None else max(self.last_arrival, arrival)
         return accepted

@@ -59,7 +59,7 @@ def test_paper_ekf_variant_is_the_sharp_hinge_without_floor():
 
 
 def test_paper_noise_reading_gives_every_filter_the_uncentred_gamma_law():
-    sc, master, slave = build_cores(OfflineConfig(noise_reading="paper", duration=0.1))
+    sc, master, slave = build_cores(OfflineConfig(noise_reading="paper", duration=0.1, calibrate=False))
     assert not sc.noise_motion.centred and not sc.noise_force.centred
     assert slave.cfg.force_noise.mean == pytest.approx(2 * sc.noise_force.scale)
     for name in ("pf_contact", "pf", "kf", "ekf"):
@@ -68,14 +68,14 @@ def test_paper_noise_reading_gives_every_filter_the_uncentred_gamma_law():
     assert master.replica._predictor.model.obs_noise == slave.bank.predictors["pf"].model.obs_noise
     ekf = master.bank.predictors["ekf"]
     assert ekf.model.obs_mean == pytest.approx(2 / 3, rel=1e-4)        # the EKF: the law's moments
-    _, m2, _ = build_cores(OfflineConfig(noise_reading="paper-levy", duration=0.1))
+    _, m2, _ = build_cores(OfflineConfig(noise_reading="paper-levy", duration=0.1, calibrate=False))
     assert isinstance(m2.bank.predictors["pf"].model.state_noise, GammaNoise)
     with pytest.raises(ValueError, match="noise reading"):
         build_cores(OfflineConfig(noise_reading="sensors"))
 
 
 def test_default_noise_reading_leaves_the_models_alone():
-    _, master, slave = build_cores(OfflineConfig(duration=0.1))
+    _, master, slave = build_cores(OfflineConfig(duration=0.1, calibrate=False))
     assert master.cfg.model_params is not None and "obs_noise" not in master.cfg.model_params["force"]
     assert slave.bank.predictors["pf"].model.state_noise is None
 

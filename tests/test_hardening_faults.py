@@ -74,7 +74,7 @@ def restarts(tmp_path_factory):
         s.kill()
         s2 = slave(tmp, ports["slave"], name="slave2")
         s2.wait_for("paired with peer session", 60)    # start-up takes 2-7 s on the loaded machine
-        time.sleep(1.5)
+        time.sleep(3.0)          # 150 samples at 50 Hz; 1.5 s gave 37 with both systems on two busy cores
         assert m.stop(signal.SIGINT) == 0, m.text()[-3000:]
         assert s2.stop(signal.SIGINT) == 0 and n.stop(signal.SIGINT) == 0
         res["slave"] = {"master": m.summary(), "slave2": s2.summary(), "master_log": m.text()}

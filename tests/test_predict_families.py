@@ -27,7 +27,7 @@ def test_motion_with_defaults_is_near_a_kf_grid_searched_on_the_stream():
     ratios, vs_hold = [], []
     for seed in MOTION_SEEDS:
         s = motion_stream(seed)
-        pf = score(_calibrated("motion", seed), s, calibrated=True)
+        pf = score(_calibrated("motion", seed), s)
         kf, _ = best_cv_kf(s)
         ratios.append(pf / kf)
         vs_hold.append(pf / score(make("hold", dim=3), s))
@@ -44,7 +44,7 @@ def test_a_stream_with_little_to_predict_is_not_harmed():
     vs_hold = []
     for seed in MOTION_SEEDS[:6]:
         s = motion_stream(seed, tremor_only=True)
-        vs_hold.append(score(_calibrated("motion", seed), s, calibrated=True) / score(make("hold", dim=3), s))
+        vs_hold.append(score(_calibrated("motion", seed), s) / score(make("hold", dim=3), s))
     print("tremor PF / hold:", np.round(vs_hold, 2))
     assert max(vs_hold) <= 1.0, vs_hold
 
@@ -58,7 +58,7 @@ def test_contact_in_either_sign_convention_beats_hold_last():
             s = contact_stream(seed, sign=sign)
             learned = s.info["first_contact_s"] + 1.0
             p = _calibrated("contact", seed)
-            r = score(p, s, calibrated=True, warmup=learned) / score(make("hold", dim=3), s, warmup=learned)
+            r = score(p, s, warmup=learned) / score(make("hold", dim=3), s, warmup=learned)
             ratios.append(r)
             signs.append(p.contact_seen and p.sign == sign)
     print("contact PF / hold:", np.round(ratios, 2))

@@ -45,20 +45,23 @@ def test_zero_blend_passes_through():
     assert b(0.001, np.array([2.0]), 2)[0] == 2.0
 
 
-def _slave_and_replica(delay, blend=0.02, predictor="kf"):
+def _slave_and_replica(delay, blend=0.02, predictor="kf", calibrate=False):
     from slave.command import CommandReplica
     from slave.core import SlaveConfig, SlaveCore
-    slave = SlaveCore(SlaveConfig(predictor=predictor, predictors=(predictor,), command_blend=blend))
-    return slave, CommandReplica(blend, delay=delay, slave_predictor=predictor)
+    slave = SlaveCore(SlaveConfig(predictor=predictor, predictors=(predictor,), command_blend=blend,
+                                  calibrate=calibrate))
+    return slave, CommandReplica(blend, delay=delay, slave_predictor=predictor, slave_calibrates=calibrate)
 
 
+@pytest.mark.parametrize("calibrate", [False, True])
 @pytest.mark.parametrize("predictor", ["kf", "ekf", "hold"])
-def test_replica_rebuilds_the_slave_command_exactly_when_the_delay_is_known(predictor):
+def test_replica_rebuilds_the_slave_command_exactly_when_the_delay_is_known(predictor, calibrate):
     """Same samples, same model, same blender: with the true forward delay the master's replica
-    gives the slave's arm command itself (to rounding), tick by tick, through a reach."""
+    gives the slave's arm command itself (to rounding), tick by tick, through a reach; a
+    self-calibrating slave too (the replica fits the same samples at the same arrivals)."""
     from master.operator import min_jerk
     delay = 0.0635                 # between ticks: no rounding ties on who sees a sample first
-    slave, replica = _slave_and_replica(delay, predictor=predictor)
+    slave, replica = _slave_and_replica(delay, predictor=predictor, calibrate=calibrate)
     rng = np.random.default_rng(3)
     home = np.array(slave.world.state.tip, dtype=float)
     goal = home + np.array([0.04, 0.03, 0.0, 0.2])
