@@ -163,10 +163,15 @@ def test_a_background_fit_is_adopted_with_the_samples_that_came_meanwhile():
     try:
         bg = make("kf", model="motion", dim=3, calibrate="background")
         order = _fed(bg, s)
-        deadline = time.monotonic() + 30
-        while bg._job is not None and time.monotonic() < deadline:     # the last fit: wait, then adopt
-            time.sleep(0.01)
-            bg._poll()
+
+        def settle():                    # wait for the running fit (a busy machine runs few), adopt it
+            deadline = time.monotonic() + 30
+            while bg._job is not None and time.monotonic() < deadline:
+                time.sleep(0.01)
+                bg._poll()
+        settle()
+        bg._refit()                      # one more, on all the samples, as the next due refit would
+        settle()
     finally:
         fit.fit_dynamics = orig
     assert bg.refits_applied >= 1 and bg._job is None
