@@ -166,10 +166,16 @@ def fit_dynamics(t, y, arrival, axes=None) -> dict:
                                        method="bounded", options={"xatol": 0.05})
         lr, tau = float(res.x), math.inf
     else:
-        res = optimize.minimize(lambda z: s.cost(z[0], 10.0 ** z[1])[0], [lr0, math.log10(tau0)],
+        # the refinement stays within a decade of the grids (a flat cost lets Nelder-Mead wander off)
+        lr_lo, lr_hi = R_GRID[0] - 1, R_GRID[-1] + 1
+        lt_lo, lt_hi = math.log10(TAU_GRID[0]) - 1, math.log10(max(t for t in TAU_GRID if math.isfinite(t))) + 1
+
+        def inside(z):
+            return float(np.clip(z[0], lr_lo, lr_hi)), 10.0 ** float(np.clip(z[1], lt_lo, lt_hi))
+        res = optimize.minimize(lambda z: s.cost(*inside(z))[0], [lr0, math.log10(tau0)],
                                 method="Nelder-Mead", options={"xatol": 0.05, "fatol": 1e-4 * best[0],
                                                                "maxiter": 60})
-        lr, tau = float(res.x[0]), 10.0 ** float(res.x[1])
+        lr, tau = inside(res.x)
     mse, sigma2 = s.cost(lr, tau)
     if mse > best[0]:                                  # the refinement wandered: keep the grid's best
         lr, tau = lr0, tau0
@@ -230,7 +236,7 @@ def fit_contact(y, u, sigma: float | None = None) -> dict:
             coef = np.polyfit(u[on, a], y[on, a], 1)
             resid = y[on, a] - np.polyval(coef, u[on, a])
         k = coef[0]
-        if 1.0 - np.var(resid) / np.var(y[on, a]) < MIN_R2:
+        if not np.var(y[on, a]) > 0 or 1.0 - np.var(resid) / np.var(y[on, a]) < MIN_R2:
             side.append(0.0)                             # the force does not follow u: a level, not a hinge
             continue
         # the obstacle's side: contact happens where u is larger (+1) or smaller (-1) than in free space
@@ -264,7 +270,7 @@ def _effective_misfit(resid, rows) -> float:
     correlated misfit carries fewer independent samples than it has rows). rho is clipped to
     [0, MAX_MISFIT_RHO]: at most a factor 2."""
     nxt = np.flatnonzero(np.diff(rows) == 1)
-    if nxt.size < 10:
+    if nxt.size < 10 or not (np.std(resid[nxt]) > 0 and np.std(resid[nxt + 1]) > 0):
         return float(np.std(resid))
     rho = float(np.clip(np.corrcoef(resid[nxt], resid[nxt + 1])[0, 1], 0.0, MAX_MISFIT_RHO))
     return float(np.std(resid)) * math.sqrt((1 + rho) / (1 - rho))

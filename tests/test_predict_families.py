@@ -205,3 +205,21 @@ def test_the_filters_of_one_stream_share_each_fit():
         fit.fit_dynamics = orig
     assert n_three == n_alone >= alone.fits > 0
     assert ps[0].params == ps[1].params == ps[2].params == alone.params
+
+
+def test_a_flat_or_exact_contact_force_fits_to_finite_numbers():
+    """A force stuck at one value beyond the noise (a saturated sensor), and an exact hinge with no
+    noise at all: no division by a zero variance, every fitted number finite."""
+    import warnings
+    u = np.zeros((500, 3))
+    u[:, 0] = np.linspace(0.0, 0.02, 500)
+    exact = np.zeros_like(u)
+    exact[:, 0] = -300.0 * np.maximum(u[:, 0] - 0.01, 0.0)
+    flat = np.zeros_like(u)
+    flat[250:, 0] = -5.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for y in (exact, flat, exact + flat):
+            got = fit_contact(y, u, sigma=0.05)
+            assert all(np.all(np.isfinite(np.asarray(v, dtype=float))) for k, v in got.items()
+                       if k not in ("side",)), got
