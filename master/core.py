@@ -395,7 +395,7 @@ class MasterConfig:
     one_step_every: int = 5           # score the paper's one-step mode on every 5th force sample, exactly
                                       # at its time (200 per second: plenty for its statistics, 1/5 the cost)
     record_series: bool = False       # keep every prediction and truth row (offline figures; unbounded)
-    calibrate: bool | str = True      # the predictors learn their models' parameters from the stream,
+    calibrate: bool | str = False     # the predictors learn their models' parameters from the stream,
                                       # starting from model_params (predict/selfcal.py)
     stale_after: float = 0.05         # s without force -> start fading
     fade_time: float = 0.05           # s to fade to zero
@@ -407,7 +407,7 @@ class MasterConfig:
                                       # by slave.command.CommandReplica) or "position" (our own position)
     command_blend: float = 0.02       # the slave's command blend, for the replica (slave/command.py)
     slave_predictor: str = "pf"       # the slave's predictor in charge, for the replica
-    slave_calibrates: bool | str = True   # the slave self-calibrates its motion predictors: so does the replica
+    slave_calibrates: bool | str = False  # the slave self-calibrates its motion predictors: so does the replica
     render: str = "pf"                # how the force reaches the hand: none | pf | tdpa | mmt (master/render/)
     closed_loop: bool | None = None   # the rendered force acts on the hand; None: the scenario's
                                       # [operator.hand] enabled (lee2010: open, as in the paper)

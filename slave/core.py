@@ -63,7 +63,7 @@ class SlaveConfig:
     predictors: tuple[str, ...] | None = None   # subset of pf, kf, ekf, hold (default all)
     command_blend: float = 0.02       # s over which a new sample's jump of the estimate is spread (slave/command.py)
     record_series: bool = False       # keep every prediction and truth row (offline figures; unbounded)
-    calibrate: bool | str = True           # the predictors learn their models' parameters from the stream,
+    calibrate: bool | str = False          # the predictors learn their models' parameters from the stream,
                                       # starting from model_params (predict/selfcal.py)
     feedforward: str = "auto"         # arm velocity feed-forward: "model" (the predictor's slope),
                                       # "command" (the world differentiates the command) or "auto"

@@ -41,8 +41,8 @@ def parse_args(argv):
     p.add_argument("--master-predictor", default="pf_contact", choices=["pf_contact", "pf", "kf", "ekf", "hold"])
     p.add_argument("--particles", type=runtime.particles_arg, default=200)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--calibrate", choices=("on", "off"), default="on",
-                   help="master and slave predictors learn their parameters from the stream (default on)")
+    p.add_argument("--calibrate", choices=("on", "off"), default="off",
+                   help="master and slave predictors learn their parameters from the stream (default off)")
     p.add_argument("--no-record", action="store_true", help="skip the Zenoh recorder and the .rrd")
     p.add_argument("--snapshot", action="store_true", help="also render session.png from the recording")
     p.add_argument("--clock-sync", choices=["echo", "local"], default="echo",

@@ -49,7 +49,7 @@ class OfflineConfig:
     master: dict = field(default_factory=dict)   # e.g. {"predictors": ("hold",), "contact_input": "position"}
     slave: dict = field(default_factory=dict)    # e.g. {"predictors": ("pf", "hold"), "feedforward": "model"}
     noise_reading: str = "sensor"           # how the paper's Gamma(2, 3) enters: NOISE_READINGS below
-    calibrate: bool = True                  # both sides' predictors (and the master's command replica) learn
+    calibrate: bool = False                 # both sides' predictors (and the master's command replica) learn
                                             # their parameters from the stream, inline (predict/selfcal.py)
 
 
@@ -197,9 +197,9 @@ def parse_args(argv):
     p.add_argument("--up", help="netem spec master -> slave (overrides --preset), e.g. 'delay 20ms 2ms'")
     p.add_argument("--down", help="netem spec slave -> master (overrides --preset)")
     p.add_argument("--no-noise", action="store_true", help="turn the scenario's sensor noise off")
-    p.add_argument("--calibrate", choices=("on", "off"), default="on",
+    p.add_argument("--calibrate", choices=("on", "off"), default="off",
                    help="both sides' predictors learn their parameters from the stream (predict/selfcal.py; "
-                        "default on; off: the calibrated defaults as they are)")
+                        "default off, as live: docs/predict.md#self-calibration)")
     p.add_argument("--summary-json", metavar="FILE", help="write the whole result here")
     p.add_argument("--bench", type=int, default=0, metavar="N",
                    help="time one first run and N warm runs (seeds seed+1 ... seed+N) and print the figures")
