@@ -46,5 +46,11 @@ def make(kind: str, model="motion", particles=200, seed=0, dim=1, calibrate: boo
     return (KalmanFilter if kind == "kf" else ExtendedKalmanFilter)(m, seed=seed)
 
 
-__all__ = ["make", "metrics", "models", "Predictor", "ParticleFilter", "KalmanFilter", "ExtendedKalmanFilter",
+def make_started(kind: str, model, params: dict, calibrate: bool | str = False, **kw) -> Predictor:
+    """make() with model ``params`` that are the start a fit replaces when calibrating, else fixed."""
+    return (make(kind, model, calibrate=calibrate, start=params, **kw) if calibrate
+            else make(kind, model, **params, **kw))
+
+
+__all__ = ["make", "make_started", "metrics", "models", "Predictor", "ParticleFilter", "KalmanFilter", "ExtendedKalmanFilter",
            "HoldLast", "GammaNoise", "GaussianNoise", "Model", "MotionModel", "ForceModel", "ContactModel", "FILTERS"]

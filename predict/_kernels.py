@@ -96,10 +96,7 @@ def cv_optimal(X, y, L, R, Z, lw):
     q11 = L[1] * L[1] + L[2] * L[2]
     S = q00 + R
     k0, k1 = q00 / S, q01 / S
-    p00, p01, p11 = q00 * R / S, q01 * R / S, q11 - q01 * q01 / S
-    c00 = math.sqrt(max(p00, 0.0))
-    c10 = p01 / c00 if c00 > 0.0 else 0.0
-    c11 = math.sqrt(max(p11 - c10 * c10, 0.0))
+    c00, c10, c11 = chol2(q00 * R / S, q01 * R / S, q11 - q01 * q01 / S)     # of the posterior's Q - K K' S
     lc = 0.5 * math.log(2.0 * math.pi * S)
     for i in range(N):
         for a in range(A):
@@ -316,6 +313,25 @@ def systematic_column(u0, w, a, m, idx):
         idx[i] = j
 
 
+@njit(cache=True, inline="always")
+def uniform_axis(lw, w, ess, a):
+    """Equal weights on axis a (after it was resampled)."""
+    N = w.shape[0]
+    lu = -math.log(N)
+    for i in range(N):
+        w[i, a] = 1.0 / N
+        lw[i, a] = lu
+    ess[a] = N
+
+
+@njit(cache=True, inline="always")
+def chol2(c00, c01, c11):
+    """(l00, l10, l11): the Cholesky factor of the 2x2 covariance [[c00, c01], [c01, c11]] (singular ok)."""
+    l00 = math.sqrt(max(c00, 0.0))
+    l10 = c01 / l00 if l00 > 0.0 else 0.0
+    return l00, l10, math.sqrt(max(c11 - l10 * l10, 0.0))
+
+
 @njit(cache=True)
 def resample_low(uoff, X, lw, w, ess, thr, buf, idx):
     """Systematic resampling of the axes whose ESS < thr * N, in place; returns how many.
@@ -324,7 +340,6 @@ def resample_low(uoff, X, lw, w, ess, thr, buf, idx):
     """
     N, A, K = X.shape
     count = 0
-    lu = -math.log(N)
     for a in range(A):
         if ess[a] >= thr * N:
             continue
@@ -336,9 +351,7 @@ def resample_low(uoff, X, lw, w, ess, thr, buf, idx):
         for i in range(N):
             for k in range(K):
                 X[i, a, k] = buf[i, k]
-            w[i, a] = 1.0 / N
-            lw[i, a] = lu
-        ess[a] = N
+        uniform_axis(lw, w, ess, a)
     return count
 
 
@@ -386,7 +399,6 @@ def gaussian_refresh(X, lw, w, ess, thr, Z):
     fast move. Z: 2*N*(number of low axes) standard normals; returns that number."""
     N, A, _ = X.shape
     count = 0
-    lu = -math.log(N)
     for a in range(A):
         if ess[a] >= thr * N:
             continue
@@ -400,16 +412,12 @@ def gaussian_refresh(X, lw, w, ess, thr, Z):
             c00 += w[i, a] * d0 * d0
             c01 += w[i, a] * d0 * d1
             c11 += w[i, a] * d1 * d1
-        l00 = math.sqrt(max(c00, 0.0))
-        l10 = c01 / l00 if l00 > 0.0 else 0.0
-        l11 = math.sqrt(max(c11 - l10 * l10, 0.0))
+        l00, l10, l11 = chol2(c00, c01, c11)
         for i in range(N):
             j = 2 * (count * N + i)
             X[i, a, 0] = m0 + l00 * Z[j]
             X[i, a, 1] = m1 + l10 * Z[j] + l11 * Z[j + 1]
-            w[i, a] = 1.0 / N
-            lw[i, a] = lu
-        ess[a] = N
+        uniform_axis(lw, w, ess, a)
         count += 1
     return count
 

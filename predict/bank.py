@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import make
+from . import make_started
 
 
 def finite(values: np.ndarray) -> bool:
@@ -75,16 +75,10 @@ class PredictorBank:
         for name, spec in self.specs.items():
             params = dict(model_params or {}).get(spec.model, {})
             opts = {"particles": particles} if spec.kind == "pf" else {}
-            if calibrate:
-                opts.update(calibrate=calibrate, start=params)
-            else:
-                opts.update(params)
-            self.predictors[name] = make(spec.kind, model=spec.model, dim=dim,
-                                         seed=component_seed(seed, name), **opts)
+            self.predictors[name] = make_started(spec.kind, spec.model, params, calibrate, dim=dim,
+                                                 seed=component_seed(seed, name), **opts)
         # (name, predictor, takes u) once: the per-sample loops then do no lookups
         self._members = [(name, p, self.specs[name].uses_input) for name, p in self.predictors.items()]
-        # the per-sample loop's view: which take the arrival time (self-calibrating ones fit with it)
-        self._hot = [(name, p, hasattr(p, "fits"), uses_input) for name, p, uses_input in self._members]
         self._any_input = any(uses_input for _, _, uses_input in self._members)
         self.accepted = 0
         self.ignored = 0
@@ -106,9 +100,8 @@ class PredictorBank:
         else:
             tt, y, uu = checked
             ok = False
-            for _, p, calibrating, uses_input in self._hot:
-                if (p._observe_checked(tt, y, uu if uses_input else None, arrival) if calibrating
-                        else p._observe_checked(tt, y, uu if uses_input else None)):
+            for _, p, uses_input in self._members:
+                if p._observe_checked(tt, y, uu if uses_input else None, arrival):
                     ok = True
         if ok:
             self.accepted += 1

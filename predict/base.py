@@ -62,8 +62,8 @@ class Predictor:
             return None
         return t, y, uu
 
-    def _observe_checked(self, t: float, y: np.ndarray, uu) -> bool:
-        """observe() of a sample that passed _checked()."""
+    def _observe_checked(self, t: float, y: np.ndarray, uu, arrival: float | None = None) -> bool:
+        """observe() of a sample that passed _checked() (``arrival``: see observe)."""
         last = self.last_sample_time
         if last is not None and t <= last:
             self._counts["duplicates" if t == last else "out_of_order"] += 1

@@ -105,7 +105,7 @@ class ParticleFilter(Predictor):
                     self._kld_resample()
             self._rescue(y, u)
             return
-        if getattr(self.model, "optimal_proposal", False):
+        if self.model.optimal_proposal:
             lw = self.logw.copy()
             X = self.model.propose(self.rng, self.X, dt, y, lw)
             self._weights(X, lw, y, u)
@@ -152,7 +152,7 @@ class ParticleFilter(Predictor):
             self._kld_resample()
             return
         cols = np.flatnonzero(low)
-        if getattr(self.model, "optimal_proposal", False):        # the Gaussian PF's resampling
+        if self.model.optimal_proposal:                            # the Gaussian PF's resampling
             kernels.gaussian_refresh(self.X, self.logw, self.w, self.ess, self.ess_threshold,
                                      self.rng.standard_normal(2 * self.X.shape[0] * cols.size))
             return

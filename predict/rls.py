@@ -37,7 +37,7 @@ class HingeRLS(Predictor):
         self._n_diffs = 0
         self._last_y = None
 
-    def _observe_checked(self, t, y, u) -> bool:
+    def _observe_checked(self, t, y, u, arrival=None) -> bool:
         if self.last_sample_time is not None and t <= self.last_sample_time:
             self._counts["out_of_order" if t < self.last_sample_time else "duplicates"] += 1
             return False

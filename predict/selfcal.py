@@ -119,11 +119,11 @@ class SelfCalibrating(Predictor):
     def observe(self, sample_time, value, u=None, arrival: float | None = None) -> bool:
         y = np.asarray(value, dtype=float).reshape(self.dim)
         arrival = max(sample_time, self._now) if arrival is None else arrival
+        self._poll()                           # a finished background fit first: this sample goes to its filter
         sample = (float(sample_time), y.copy(), None if u is None else np.asarray(u, float).copy(), float(arrival))
         self._hist.append(sample)
         if self._job is not None:
             self._since.append(sample)
-            self._poll()
         ok = self.inner.observe(sample_time, self.sign * y, u)
         if ok:
             self._newest = y

@@ -74,16 +74,14 @@ class CommandReplica:
 
     def __init__(self, blend: float = 0.02, model_params: dict | None = None, max_horizon: float = 0.3,
                  delay: float = 0.0, slave_predictor: str = "pf", slave_calibrates: bool | str = False):
-        from predict import make
+        from predict import make_started
         kinds = {"pf": "kf", "kf": "kf", "ekf": "ekf", "hold": "hold"}
         if slave_predictor not in kinds:
             raise ValueError(f"slave predictor must be one of {list(kinds)}, got {slave_predictor!r}")
-        params = dict(MOTION_MODEL_PARAMS if model_params is None else model_params)
         # a self-calibrating slave fits its model to these very samples: the replica fits them too
-        self._predictor = (make(kinds[slave_predictor], model="motion", dim=4, calibrate=slave_calibrates,
-                                start=params)
-                           if slave_calibrates and slave_predictor != "hold" else
-                           make(kinds[slave_predictor], model="motion", dim=4, **params))
+        self._predictor = make_started(kinds[slave_predictor], "motion",
+                                       dict(MOTION_MODEL_PARAMS if model_params is None else model_params),
+                                       slave_calibrates, dim=4)
         self.blender = CommandBlender(blend)
         self.max_horizon = float(max_horizon)
         self.delay = float(delay)

@@ -19,6 +19,7 @@ class Model:
     name = "model"
     k = 1
     linear = False
+    optimal_proposal = False     # the PF draws from the prior (MotionModel may offer p(x' | x, y))
     needs_input = False
     state_names: tuple[str, ...] = ()
 

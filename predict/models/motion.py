@@ -1,6 +1,7 @@
 """Constant (or damped) velocity per axis: the slave's motion model, and the dynamics of ForceModel."""
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -50,7 +51,7 @@ class MotionModel(Model):
         self._hg = np.zeros(self.dim)
         self.eps = 1.0
 
-    @property
+    @functools.cached_property       # read per PF step; the model does not change after construction
     def optimal_proposal(self) -> bool:
         """Whether the PF draws from p(x' | x, y) (closed form only for Gaussian noise, no Levy jumps and
         the identity output) rather than from the prior, the paper's importance density."""
