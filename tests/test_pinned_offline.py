@@ -2,15 +2,19 @@
 
 It pins behaviour across restructurings: moving code must not move a number.
 When a change is *meant* to move the numbers, it lands on its own with its
-reason, and re-pins with ``python tests/test_pinned_offline.py``. The pin holds
-on one machine kind: numpy's SIMD ``exp`` may round differently on another CPU.
+reason, and re-pins with ``python tests/test_pinned_offline.py``. Numbers agree to
+a relative 1e-9, not to the last bit: numpy's SIMD ``exp`` rounds differently on
+another CPU kind (an AMD EPYC moves the RLS baseline's figures by 4e-11), while a
+change of behaviour moves them by far more.
 """
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 PIN = Path(__file__).parent / "data" / "pinned_offline_lee2010_seed1.json"
+REL = 1e-9
 
 
 def pinned_summary() -> dict:
@@ -21,9 +25,8 @@ def pinned_summary() -> dict:
 
 
 def test_seeded_offline_summary_is_unchanged():
-    got, want = pinned_summary(), json.loads(PIN.read_text())
-    if got != want:
-        diff = _first_differences(want, got)
+    diff = _first_differences(json.loads(PIN.read_text()), pinned_summary())
+    if diff:
         raise AssertionError("the seeded offline summary moved:\n  " + "\n  ".join(diff))
 
 
@@ -37,6 +40,9 @@ def _first_differences(a, b, path="", out=None, most=12):
     elif isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
         for i, (x, y) in enumerate(zip(a, b)):
             _first_differences(x, y, f"{path}[{i}]", out, most)
+    elif isinstance(a, float) and isinstance(b, float):
+        if not (a == b or math.isclose(a, b, rel_tol=REL)):
+            out.append(f"{path}: pinned {a!r}, now {b!r}")
     elif a != b:
         out.append(f"{path}: pinned {a!r}, now {b!r}")
     return out
