@@ -44,7 +44,7 @@ def main(argv=None) -> int:
 
 
 def format_params(p: dict) -> str:
-    return ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in p.items())
+    return ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={getattr(v, 'spec', v)}" for k, v in p.items())
 
 
 if __name__ == "__main__":

@@ -8,8 +8,9 @@ cached kernel is not recompiled when a kernel it calls changes in another file.
 Random numbers come from the filter's own FastRNG stream (_rng.py: seeded from its numpy Generator);
 the fused kernels draw from its state directly, the model methods through rng.standard_normal/random,
 in the same order, so both paths give equal numbers.
-Noise laws are passed as a code array (kind, a, b, offset, log-normaliser):
-kind -1 none, 0 Gaussian (a = sd), 1 Gamma (a = shape, b = scale).
+Noise laws are passed as a code array (kind, a, b, offset, log-normaliser, outlier log-weight, its sd,
+its mean): kind -1 none, 0 Gaussian (a = sd), 1 Gamma (a = shape, b = scale; optionally mixed with a
+Gaussian, GammaNoise.outliers).
 """
 from __future__ import annotations
 
@@ -43,9 +44,14 @@ def noise_logpdf(x, nz):
         r = x / nz[1]
         return -0.5 * r * r - nz[4]
     z = x + nz[3]
-    if z <= 0.0:
-        return NEG_INF
-    return (nz[1] - 1.0) * math.log(z) - z / nz[2] - nz[4]
+    lp = (nz[1] - 1.0) * math.log(z) - z / nz[2] - nz[4] if z > 0.0 else NEG_INF
+    if nz[5] == NEG_INF:
+        return lp
+    r = (x - nz[7]) / nz[6]                    # the outlier mixture's Gaussian
+    lg = nz[5] - 0.5 * r * r - math.log(nz[6] * 2.5066282746310002)
+    if lp < lg:
+        lp, lg = lg, lp
+    return lp + math.log1p(math.exp(lg - lp))
 
 
 @njit(cache=True, inline="always")
@@ -85,11 +91,14 @@ def cv_sample(X, dt, L, Z, jumps):
 
 
 @njit(cache=True)
-def cv_optimal(X, y, L, R, Z, lw):
+def cv_optimal(X, y, L, obs, R, Z, lw):
     """The locally optimal proposal of a linear-Gaussian step, in place (Doucet, Godsill & Andrieu 2000):
     x' ~ p(x' | x, y) = N(m + K nu, Q - K K' S), lw += log p(y | x) = log N(nu; 0, S), with the prior
-    mean m = (p + g v, e v), nu = y - m_p, S = Q00 + R, K = Q[:, 0] / S; L = [L00, L10, L11, g, e] as
-    cv_sample (Q = L L'); Z: 2*N*A standard normals, in cv_sample's order."""
+    mean m = (p + g v, e v), nu = y - mean(noise) - m_p, S = Q00 + R, K = Q[:, 0] / S; L = [L00, L10, L11,
+    g, e] as cv_sample (Q = L L'); Z: 2*N*A standard normals, in cv_sample's order.
+    obs: the noise law's code. A Gaussian's R is its variance and the draw is exact; for a Gamma law the
+    draw uses a Gaussian of variance R as the likelihood's stand-in and the weight is corrected by
+    p(y | x') / N(y; x'_p + mean, R), so the importance sampling stays exact for the true law."""
     N, A, _ = X.shape
     q00 = L[0] * L[0]
     q01 = L[1] * L[0]
@@ -98,16 +107,23 @@ def cv_optimal(X, y, L, R, Z, lw):
     k0, k1 = q00 / S, q01 / S
     c00, c10, c11 = chol2(q00 * R / S, q01 * R / S, q11 - q01 * q01 / S)     # of the posterior's Q - K K' S
     lc = 0.5 * math.log(2.0 * math.pi * S)
+    gamma = obs[0] == 1.0
+    mean = obs[1] * obs[2] - obs[3] if gamma else 0.0
+    lr = 0.5 * math.log(2.0 * math.pi * R)
     for i in range(N):
         for a in range(A):
             j = i * A + a
             z0, z1 = Z[2 * j], Z[2 * j + 1]
             m0 = X[i, a, 0] + L[3] * X[i, a, 1]
             m1 = L[4] * X[i, a, 1]
-            nu = y[a] - m0
+            nu = y[a] - mean - m0
             lw[i, a] += -0.5 * nu * nu / S - lc
             X[i, a, 0] = m0 + k0 * nu + c00 * z0
             X[i, a, 1] = m1 + k1 * nu + c10 * z0 + c11 * z1
+            if gamma:
+                r = y[a] - X[i, a, 0]
+                d = r - mean
+                lw[i, a] += noise_logpdf(r, obs) + 0.5 * d * d / R + lr
 
 
 @njit(cache=True)
@@ -423,12 +439,12 @@ def gaussian_refresh(X, lw, w, ess, thr, Z):
 
 
 @njit(cache=True)
-def cv_optimal_pf_step(state, X, lw, w, ess, y, L, R, thr, buf, idx):
+def cv_optimal_pf_step(state, X, lw, w, ess, y, L, obs, R, thr, buf, idx):
     """cv_pf_step with the locally optimal proposal (cv_optimal) instead of the prior, and resampling
     by moment matching (gaussian_refresh) when buf is non-empty (else the caller resamples)."""
     Z = np.empty(2 * X.shape[0] * X.shape[1])
     fill_normal(state, Z)
-    cv_optimal(X, y, L, R, Z, lw)
+    cv_optimal(X, y, L, obs, R, Z, lw)
     if not normalise(lw, w, ess):
         return -1
     c = n_low(ess, thr, X.shape[0])

@@ -11,6 +11,7 @@ import time
 import numpy as np
 
 from . import defaults, make
+from .models import GammaNoise
 
 #: the master's contact parameters
 MASTER_CONTACT = defaults.CONTACT
@@ -121,7 +122,9 @@ def run(reps=2000, quick=False):
             print(f"{label:44s} {us:10.1f} {us / ref:15.2f} {us / ref_cv:8.2f}")
             rows.append((n, delay, us, ref, ref_cv))
     print("per-call cost in the live loops (observe + predict, one sample per tick):")
-    for kind, model, dim, u, extra in (("pf", "motion", 4, None, {}), ("kf", "motion", 4, None, {}),
+    gamma = {"obs_noise": GammaNoise(2.0, 3.5e-4, outliers=0.01)}       # a fitted skewed-noise law
+    for kind, model, dim, u, extra in (("pf", "motion", 4, None, {}), ("pf", "motion", 4, None, gamma),
+                                       ("kf", "motion", 4, None, {}),
                                        ("ekf", "motion", 4, None, {}), ("hold", "motion", 4, None, {}),
                                        ("pf", "contact", 3, np.array([0.3, 0.0, 0.05]), {}),
                                        ("pf", "contact", 3, np.array([0.3, 0.0, 0.05]), MASTER_CONTACT),
@@ -130,6 +133,7 @@ def run(reps=2000, quick=False):
                                        ("hold", "force", 3, None, {})):
         p = make(kind, model=model, dim=dim, seed=0, **extra)
         us = _median_us(filter_pair(p, 100, 1000.0, reps, dim=dim, u=u), reps)
-        label = kind + ' ' + model + ' dim=' + str(dim) + (' (master params)' if extra is MASTER_CONTACT else '')
+        label = (kind + ' ' + model + ' dim=' + str(dim) + (' (master params)' if extra is MASTER_CONTACT else '')
+                 + (' (Gamma noise law)' if extra is gamma else ''))
         print(f"{label:44s} {us:10.1f}")
     return rows

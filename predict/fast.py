@@ -34,7 +34,7 @@ class EKFFast(NamedTuple):
 def _cv_pf_step(m, rng, X, lw, w, ess, dt, y, u, thr, buf, idx):
     L = m._mats(dt)[2]
     if m.optimal_proposal:
-        return kernels.cv_optimal_pf_step(rng.state, X, lw, w, ess, y, L, m.obs_var, thr, buf, idx)
+        return kernels.cv_optimal_pf_step(rng.state, X, lw, w, ess, y, L, m._obs, m.proposal_var, thr, buf, idx)
     J = m._jumps(rng.gen, dt, X.shape[0] * m.dim)
     return kernels.cv_pf_step(rng.state, X, lw, w, ess, dt, y, L, J, m._obs, m._sgn, m._hg, m.eps, thr, buf, idx)
 

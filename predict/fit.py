@@ -60,6 +60,15 @@ CAP_HEADROOM = 3.0
 #: on lee2010's calibration seeds 0-5 closed loop and 100-105 open: 0.95 gave 0.509 and 0.616 of
 #: hold-last, 0.8 0.491 and 0.611, 0.6 0.479 and 0.602; the families' misfit is white)
 MAX_MISFIT_RHO = 0.6
+#: the noise law: a skewness of the sensor noise (relative to the fitted sigma) counts when its third
+#: cumulant stands this many standard errors from zero and the skewness is at least SKEW_MIN; the
+#: fitted Gamma law's shape 4 / skewness^2 is kept within SHAPE_RANGE
+SKEW_SDS = 4.0
+SKEW_MIN = 0.2
+SHAPE_RANGE = (1.0, 100.0)
+#: the fitted Gamma law's defensive mixture (GammaNoise.outliers): the law's support is bounded, and a
+#: model that errs must not leave every particle impossible
+GAMMA_OUTLIERS = 0.01
 
 
 def ou_transition(dt: np.ndarray, q: float, tau: float):
@@ -183,8 +192,42 @@ def fit_dynamics(t, y, arrival, axes=None) -> dict:
     if not excited and mse * s.scale ** 2 >= 0.95 * float(np.mean((s.y[s.target] - s.y[s.base]) ** 2)):
         raise ValueError("the fitted dynamics predict no better than holding the last sample")
     sigma = math.sqrt(max(sigma2, 1e-300))
-    return {"q": 10.0 ** lr * sigma2, "tau_v": None if math.isinf(tau) else tau, "sigma": sigma,
-            "prediction_rmse": math.sqrt(mse) * s.scale, "cost": mse * s.scale ** 2, "excited": excited}
+    out = {"q": 10.0 ** lr * sigma2, "tau_v": None if math.isinf(tau) else tau, "sigma": sigma,
+           "prediction_rmse": math.sqrt(mse) * s.scale, "cost": mse * s.scale ** 2, "excited": excited}
+    law = noise_law(s.t, s.y, sigma)
+    if law is not None:
+        out["obs_noise"] = law
+    return out
+
+
+def noise_law(t, y, sigma: float):
+    """The sensor noise's law where the samples show it skewed: a centred GammaNoise of variance sigma^2
+    and the measured skewness (with GAMMA_OUTLIERS), else None (Gaussian).
+
+    The third cumulant comes from second differences of consecutive, equally spaced samples,
+    d = e[k+1] - 2 e[k] + e[k-1] + (the signal's, symmetric or small): k3(d) = (1 - 8 + 1) k3(e) = -6 k3(e).
+    The signal only dilutes it, so a movement read as noise (a tremor, the fit's misfit) lowers the
+    skewness relative to sigma, as it should: the filter sees that noise too. A left-skewed noise stays
+    Gaussian (the Gamma law is right-skewed)."""
+    t, y = np.asarray(t, float), np.asarray(y, float).reshape(len(t), -1)
+    if len(t) < 3 or not sigma > 0:
+        return None
+    h1, h2 = np.diff(t)[:-1], np.diff(t)[1:]
+    even = np.abs(h1 - h2) <= 1e-6 * np.maximum(h1, h2)
+    d = (y[2:] - 2 * y[1:-1] + y[:-2])[even]
+    if d.shape[0] < 5 * MIN_SAMPLES:
+        return None
+    d = d - d.mean(axis=0)
+    m2 = float(np.mean(d ** 2))
+    k3 = float(np.mean(d ** 3))
+    if not m2 > 0 or -k3 < SKEW_SDS * math.sqrt(6 * m2 ** 3 / d.size):
+        return None
+    skew = -k3 / 6 / sigma ** 3
+    if skew < SKEW_MIN:
+        return None
+    from .models import GammaNoise
+    shape = float(np.clip(4 / skew ** 2, *SHAPE_RANGE))
+    return GammaNoise(shape, sigma / math.sqrt(shape), outliers=GAMMA_OUTLIERS)
 
 
 def fit_force(t, y, arrival) -> dict:

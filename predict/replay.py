@@ -28,7 +28,7 @@ def add_arguments(ap: argparse.ArgumentParser):
     ap.add_argument("--one-step", action="store_true",
                     help="paper's x(k-n+1|k-n): predict one sample period past the newest sample instead of at the tick")
     ap.add_argument("--step", type=float, default=None, help="sample period for --one-step (default: median spacing)")
-    ap.add_argument("--obs-noise", default=None, metavar="gaussian:SIGMA | gamma:SHAPE:SCALE[:literal]",
+    ap.add_argument("--obs-noise", default=None, metavar="gaussian:SIGMA | gamma:SHAPE:SCALE[:literal][:outliers=F]",
                     help="measurement-noise law of the likelihood")
     ap.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
                     help="model parameter, e.g. q=2.0, sigma=0.3, side=-1,0,0 (repeatable; kept fixed)")
@@ -44,16 +44,23 @@ def _num(s: str):
     return parts[0] if len(parts) == 1 else tuple(parts)
 
 
-def parse_noise(spec: str):
+def parse_noise(spec: str, what: str = "--obs-noise"):
+    """A noise law from its spec (the classes' ``spec``): gaussian:SIGMA or
+    gamma:SHAPE:SCALE[:literal][:outliers=F]."""
     f = spec.split(":")
     try:
         if f[0] == "gaussian" and len(f) == 2:
             return GaussianNoise(float(f[1]))
-        if f[0] == "gamma" and len(f) in (3, 4) and (len(f) == 3 or f[3] == "literal"):
-            return GammaNoise(float(f[1]), float(f[2]), centred=len(f) == 3)
+        if f[0] == "gamma" and len(f) >= 3:
+            opts = f[3:]
+            literal = "literal" in opts
+            mix = [o for o in opts if o.startswith("outliers=")]
+            if len(opts) == literal + len(mix) and len(mix) <= 1:
+                return GammaNoise(float(f[1]), float(f[2]), centred=not literal,
+                                  outliers=float(mix[0].partition("=")[2]) if mix else 0.0)
     except ValueError as e:
-        raise ReplayError(f"--obs-noise {spec!r}: {e}") from None
-    raise ReplayError(f"--obs-noise {spec!r}: expected gaussian:SIGMA or gamma:SHAPE:SCALE[:literal]")
+        raise ReplayError(f"{what} {spec!r}: {e}") from None
+    raise ReplayError(f"{what} {spec!r}: expected gaussian:SIGMA or gamma:SHAPE:SCALE[:literal][:outliers=F]")
 
 
 def read_table(path, need: tuple[str, ...]):
@@ -102,7 +109,10 @@ def load_params(path) -> dict:
     except tomllib.TOMLDecodeError as e:
         raise ReplayError(f"--params {path}: not TOML ({e})") from None
     raw = raw.get("params", raw)
-    return {k: tuple(v) if isinstance(v, list) else v for k, v in raw.items() if not isinstance(v, dict)}
+    out = {k: tuple(v) if isinstance(v, list) else v for k, v in raw.items() if not isinstance(v, dict)}
+    if isinstance(out.get("obs_noise"), str):
+        out["obs_noise"] = parse_noise(out["obs_noise"], f"--params {path}: obs_noise")
+    return out
 
 
 def load_model_params(paths) -> dict:
@@ -255,6 +265,9 @@ def fit_main(args) -> int:
             print(f"# sensor sign {v:+.0f}: {'force on the tip' if v > 0 else 'force by the tip'}")
         elif v is None:
             continue
+        elif k == "obs_noise":
+            print(f"# the sensor noise is skewed: a Gamma law of shape {v.shape:.3g} (skewness {2 / math.sqrt(v.shape):.2f})")
+            print(f'{k} = "{v.spec}"')
         elif isinstance(v, tuple):
             print(f"{k} = [{', '.join('nan' if math.isnan(x) else repr(float(x)) for x in v)}]")
         else:

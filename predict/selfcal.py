@@ -27,7 +27,7 @@ FIRST_FIT = 25
 #: first contact)
 FIRST_GUESS = {"contact": {k: v for k, v in defaults.CONTACT.items() if k != "side"}}   # side: any dim
 #: the parameters each model's fit provides
-FITTED = {"motion": ("q", "tau_v", "sigma"), "force": ("q", "tau_v", "sigma", "side"),
+FITTED = {"motion": ("q", "tau_v", "sigma", "obs_noise"), "force": ("q", "tau_v", "sigma", "obs_noise", "side"),
           "contact": ("side", "sigma", "k_min", "k_max", "f_max", "eps", "q_c", "q_b")}
 
 
@@ -211,7 +211,14 @@ class SelfCalibrating(Predictor):
         # favour it); otherwise a fit must predict clearly better than the parameters in use
         first_movement = excited and not self._params_excited
         if cost is not None and not holding and not first_movement and not self._better(cost, t, y, a):
-            return keep                        # the parameters in use predict as well: keep them
+            law = got.get("obs_noise")
+            if "obs_noise" not in FITTED[self.model] or "obs_noise" in self.fixed or \
+                    self._same_law(law, self.params.get("obs_noise")):
+                return keep                    # the parameters in use predict as well: keep them
+            # the dynamics in use predict as well, but the noise law differs (it does not change the
+            # prediction cost, which sees only the mean and variance): the law alone is adopted
+            got = {**{k: v for k, v in self.params.items() if k != "obs_noise"},
+                   **({} if law is None else {"obs_noise": law})}
         sign = got.pop("sign", self.sign)
         if not got.get("contact", True) and (self.contact_seen or self.start):
             return keep                        # no contact in the samples: nothing to say against the model in
@@ -264,13 +271,23 @@ class SelfCalibrating(Predictor):
         sig = inspect.signature(MODELS[self.model].__init__).parameters
         return {k: sig[k].default for k in ("q", "tau_v", "sigma") if k in sig}
 
+    def _same_law(self, a, b) -> bool:
+        """Whether two fitted noise laws (None: Gaussian) are alike: the same kind, shapes within
+        relative_change."""
+        if a is None or b is None:
+            return a is b
+        return type(a) is type(b) and abs(math.log(a.shape / b.shape)) <= math.log1p(self.relative_change)
+
     def _changed(self, new: dict) -> bool:
         old = self.params
         if set(new) != set(old):
             return True
         for k, v in new.items():
             w = old[k]
-            if isinstance(v, tuple) or isinstance(w, tuple) or v is None or w is None:
+            if k == "obs_noise":
+                if not self._same_law(v, w):
+                    return True
+            elif isinstance(v, tuple) or isinstance(w, tuple) or v is None or w is None:
                 if not np.array_equal(np.asarray(v, dtype=float), np.asarray(w, dtype=float), equal_nan=True):
                     return True
             elif abs(math.log(max(v, 1e-300) / max(w, 1e-300))) > math.log1p(self.relative_change):

@@ -4,6 +4,7 @@ other motion amplitudes, speeds, rates and sensors, soft and stiff walls on any 
 sign convention, heavy-tailed delays of 40-250 ms, bursty loss (predict/families.py)."""
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -21,13 +22,20 @@ def _calibrated(model, seed, dim=3):
     return make("pf", model=model, dim=dim, seed=seed, calibrate=True)
 
 
+@functools.cache
+def _motion_pf(seed):
+    """(stream, its full-delay RMSE with the self-calibrating PF, that PF) of a motion seed."""
+    s = motion_stream(seed)
+    p = _calibrated("motion", seed)
+    return s, score(p, s), p
+
+
 def test_motion_with_defaults_is_near_a_kf_grid_searched_on_the_stream():
     """20 s streams; the KF's q is grid-searched on the whole stream and scored against the truth
     (hindsight the causal fit does not have)."""
     ratios, vs_hold = [], []
     for seed in MOTION_SEEDS:
-        s = motion_stream(seed)
-        pf = score(_calibrated("motion", seed), s)
+        s, pf, _ = _motion_pf(seed)
         kf, _ = best_cv_kf(s)
         ratios.append(pf / kf)
         vs_hold.append(pf / score(make("hold", dim=3), s))
@@ -37,6 +45,24 @@ def test_motion_with_defaults_is_near_a_kf_grid_searched_on_the_stream():
     # noise, 176 ms delays, where even the hindsight KF barely beats holding)
     assert np.median(ratios) <= 1.1 and max(ratios) <= 1.6, ratios
     assert max(vs_hold) <= 1.1, vs_hold
+
+
+def test_on_skewed_noise_the_pf_beats_the_kf_with_the_same_fit():
+    """The family's streams with Gamma sensor noise: the PF fits the noise law (skewness from second
+    differences) and weighs samples by it; the self-calibrating KF (the EKF of a linear model) has the
+    same dynamics fit and sees only the noise's mean and variance."""
+    ratios, laws = [], []
+    for seed in MOTION_SEEDS:
+        s, pf, p = _motion_pf(seed)
+        if s.info["noise"] != "gamma":
+            continue
+        ratios.append(pf / score(make("kf", model="motion", dim=3, calibrate=True), s))
+        laws.append(p.params.get("obs_noise") is not None)
+    print("gamma-noise PF / KF:", np.round(ratios, 3), "noise law fitted:", laws)
+    # measured on these 9 seeds: 0.82-1.003, geometric mean 0.956; a Gamma law fitted on 7 (on the
+    # other two the fitted sigma is mostly unmodelled movement, which is not skewed)
+    assert math.exp(np.mean(np.log(ratios))) <= 0.98 and max(ratios) <= 1.05, ratios
+    assert sum(laws) >= len(laws) / 2, laws
 
 
 def test_a_stream_with_little_to_predict_is_not_harmed():
@@ -93,6 +119,24 @@ def test_fitted_dynamics_recover_the_generating_ones():
     assert got["sigma"] == pytest.approx(sigma, rel=0.15), got
     assert 0.5 < got["q"] / q < 2.0, got
     assert got["tau_v"] is not None and 0.4 < got["tau_v"] / tau < 2.5, got
+
+
+@pytest.mark.parametrize("law", ["gaussian", "gamma"])
+def test_the_fitted_noise_law_recovers_the_generating_one(law):
+    """Gamma(2) sensor noise (skewness 1.41) is found, with its shape within [1.4, 3]; Gaussian noise
+    gives no law (the Gaussian default), on a slow movement at 100 Hz."""
+    rng = np.random.default_rng(9)
+    n, sigma = 3000, 5e-4
+    t = np.arange(n) * 0.01
+    x = 0.02 * np.sin(2 * np.pi * 0.3 * t)[:, None] * np.array([1.0, 0.5, -0.7])
+    noise = (rng.gamma(2.0, sigma / math.sqrt(2), x.shape) - math.sqrt(2) * sigma if law == "gamma"
+             else rng.normal(0, sigma, x.shape))
+    got = fit_dynamics(t, x + noise, t + 0.08)
+    if law == "gaussian":
+        assert "obs_noise" not in got, got
+    else:
+        assert 1.4 <= got["obs_noise"].shape <= 3.0, got
+        assert got["obs_noise"].var == pytest.approx(got["sigma"] ** 2), got
 
 
 @pytest.mark.parametrize("k", [80.0, 1500.0, 15000.0])

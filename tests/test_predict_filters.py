@@ -117,6 +117,38 @@ def test_pf_matches_exact_kf_on_linear_gaussian():
     assert np.sqrt(np.mean(((hold - kf)[10:] / sd) ** 2)) > 1.0   # the bound is not vacuous
 
 
+@pytest.mark.parametrize("law", ["gamma", "gamma_mixed", "gamma_literal"])
+def test_the_gamma_proposal_weights_give_the_exact_posterior(law):
+    """One step from a known Gaussian cloud: drawn from the Gaussian stand-in and reweighted by the
+    Gamma likelihood, the weighted particles' position mean matches the exact posterior mean (prior x
+    Gamma likelihood, by quadrature) within 5 Monte Carlo standard errors (from the weights' ESS)."""
+    from predict.models import GammaNoise, MotionModel
+    theta = 2e-4
+    noise = {"gamma": GammaNoise(2.0, theta), "gamma_mixed": GammaNoise(2.0, theta, outliers=0.05),
+             "gamma_literal": GammaNoise(1.5, theta, centred=False)}[law]
+    m = MotionModel(q=0.5, obs_noise=noise)
+    rng = np.random.default_rng(11)
+    n, dt, y = 200_000, 0.01, 1.3e-3
+    X = np.empty((n, 1, 2))
+    X[:, 0, 0] = 1e-3 + 4e-4 * rng.standard_normal(n)
+    X[:, 0, 1] = 0.02 + 0.01 * rng.standard_normal(n)
+    lw = np.zeros((n, 1))
+    out = m.propose(rng, X, dt, [y], lw)
+    w = np.exp(lw[:, 0] - lw[:, 0].max())
+    w /= w.sum()
+    est = float(np.sum(w * out[:, 0, 0]))
+    sd = math.sqrt(float(np.sum(w * (out[:, 0, 0] - est) ** 2)))
+    se = sd * math.sqrt(float(np.sum(w * w)))
+    # exact: the predicted position is Gaussian (mean, var over dt), times the likelihood in x
+    mean = 1e-3 + 0.02 * dt
+    var = 4e-4 ** 2 + 0.01 ** 2 * dt ** 2 + 0.5 * dt ** 3 / 3
+    grid = np.linspace(mean - 10 * math.sqrt(var), mean + 10 * math.sqrt(var), 400_001)
+    dens = np.exp(-0.5 * (grid - mean) ** 2 / var + noise.logpdf(y - grid))
+    exact = float(np.sum(grid * dens) / np.sum(dens))
+    assert abs(est - exact) < 5 * se, (est, exact, se)
+    assert abs(est - exact) < 0.05 * math.sqrt(var)          # and the estimate is useful, not just noisy
+
+
 def test_fused_kernel_equals_generic_path():
     """The numba-fused observe and the model-method path give identical numbers (1-D, same draws)."""
     a = predict.make("pf", model="force", side=-1, seed=4)
@@ -136,6 +168,17 @@ def test_fused_kernel_equals_generic_path():
         y = [0.02 * math.sin(k / 40), 0.01 * math.cos(k / 25), 1e-4 * rng.standard_normal()]
         a.observe(k * 1e-2, y); b.observe(k * 1e-2, y)
     assert a.model.optimal_proposal
+    assert np.allclose(a.predict(3.1), b.predict(3.1), rtol=1e-9, atol=1e-12)
+    assert a.diagnostics()["resamples"] == b.diagnostics()["resamples"] > 0
+    # ... and its Gamma-law counterpart (the stand-in's draw, reweighted)
+    from predict.models import GammaNoise
+    law = GammaNoise(2.0, 1e-4, outliers=0.01)
+    a = predict.make("pf", model="motion", dim=3, q=1.0, obs_noise=law, seed=4)
+    b = predict.make("pf", model="motion", dim=3, q=1.0, obs_noise=law, seed=4)
+    b._use_fast = False
+    for k in range(300):
+        y = [0.02 * math.sin(k / 40), 0.01 * math.cos(k / 25), 0.0] + law.sample(rng, 3)
+        a.observe(k * 1e-2, y); b.observe(k * 1e-2, y)
     assert np.allclose(a.predict(3.1), b.predict(3.1), rtol=1e-9, atol=1e-12)
     assert a.diagnostics()["resamples"] == b.diagnostics()["resamples"] > 0
     e1 = predict.make("ekf", model="force", side=-1, dim=2)
@@ -307,11 +350,12 @@ def test_the_optimal_proposal_follows_the_exact_posterior_where_the_prior_degene
     assert pfs["optimal"].model.optimal_proposal and not pfs["prior"].model.optimal_proposal
 
 
-def test_the_optimal_proposal_is_used_only_where_it_is_exact():
-    """Gamma noise, Levy state noise or a hinge output: the PF keeps drawing from the prior."""
+def test_the_optimal_proposal_is_used_only_where_it_is_exact_or_weighted_exact():
+    """Gaussian noise: the exact p(x' | x, y); Gamma noise: a Gaussian stand-in, its weights corrected.
+    Levy state noise or a hinge output: the PF keeps drawing from the prior."""
     from predict.models import GammaNoise, MotionModel
     assert MotionModel(sigma=1e-3).optimal_proposal
-    assert not MotionModel(obs_noise=GammaNoise(2.0, 1e-3)).optimal_proposal
+    assert MotionModel(obs_noise=GammaNoise(2.0, 1e-3)).optimal_proposal
     assert not MotionModel(state_noise=GammaNoise(2.0, 1e-4)).optimal_proposal
     assert not predict.make("pf", model="force", dim=3, side=(-1, 0, 0)).model.optimal_proposal
     with pytest.raises(ValueError, match="proposal"):

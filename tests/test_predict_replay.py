@@ -131,3 +131,26 @@ def test_fit_writes_toml_that_replay_and_the_slave_take(tmp_path):
     assert r.returncode == 0 and "dropped 1 input rows" in r.stdout, r.stderr
     out = np.loadtxt(tmp_path / "o.csv", delimiter=",", skiprows=1)
     assert np.isfinite(out).all()
+
+
+def test_a_fitted_skewed_noise_law_round_trips_through_the_toml(tmp_path):
+    """On Gamma sensor noise `predict fit` writes the law as a spec string; --params reads it back into
+    the same law, and a malformed one exits 2 naming the file."""
+    from predict.models import GammaNoise
+    from predict.replay import load_params
+    rng = np.random.default_rng(3)
+    t = np.arange(3000) * 0.01
+    y = 0.02 * np.sin(2 * np.pi * 0.3 * t) + rng.gamma(2.0, 3.5e-4, t.size) - 7e-4
+    src = tmp_path / "in.csv"
+    src.write_text("sample_time,arrival_time,value\n" + "".join(f"{a},{a + 0.08},{b}\n" for a, b in zip(t, y)))
+    p = subprocess.run([sys.executable, "-m", "predict", "fit", str(src)], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0 and 'obs_noise = "gamma:' in p.stdout, p.stdout + p.stderr
+    toml = tmp_path / "p.toml"
+    toml.write_text(p.stdout)
+    law = load_params(toml)["obs_noise"]
+    assert isinstance(law, GammaNoise) and law.centred and law.outliers > 0 and 1.2 < law.shape < 3.5
+    bad = tmp_path / "bad.toml"
+    bad.write_text('model = "motion"\n[params]\nobs_noise = "gamma:2"\n')
+    r = subprocess.run([sys.executable, "-m", "predict", "replay", str(src), "--params", str(bad),
+                        "--out", str(tmp_path / "o.csv")], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and f"--params {bad}: obs_noise" in r.stderr, r.stderr

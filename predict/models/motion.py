@@ -13,6 +13,9 @@ from .noise import noise_or_gaussian
 _EMPTY = np.empty(0)
 #: the PF's importance density: "optimal" (p(x' | x, y), where it has a closed form) or "prior" (the paper's)
 PROPOSALS = ("optimal", "prior")
+#: for a Gamma law, the proposal's Gaussian stand-in for the likelihood has this many times its variance:
+#: with the law's own, the Gamma's exponential tail makes the importance weights' variance infinite
+GAMMA_PROPOSAL_WIDENING = 2.0
 
 
 class MotionModel(Model):
@@ -55,14 +58,20 @@ class MotionModel(Model):
     def optimal_proposal(self) -> bool:
         """Whether the PF draws from p(x' | x, y) (closed form only for Gaussian noise, no Levy jumps and
         the identity output) rather than from the prior, the paper's importance density."""
-        return (self.proposal == "optimal" and self.state_noise is None and self._obs[0] == 0.0
-                and not self._hg.any())
+        return self.proposal == "optimal" and self.state_noise is None and not self._hg.any()
+
+    @functools.cached_property
+    def proposal_var(self) -> float:
+        """The variance of the Gaussian that stands in for the likelihood in the proposal: the noise's own
+        for a Gaussian (exact), widened for a Gamma law, whose exponential tail a Gaussian of its own
+        variance would undersample."""
+        return self.obs_var * (1.0 if self._obs[0] == 0.0 else GAMMA_PROPOSAL_WIDENING)
 
     def propose(self, rng, X, dt, y, lw):
         """The optimal proposal's draw and weight update (kernels.cv_optimal): the generic PF path's
         counterpart of the fused step (the same draws)."""
         out = np.array(X, dtype=float, order="C")
-        kernels.cv_optimal(out, np.asarray(y, dtype=float) - self.obs_mean, self._mats(dt)[2], self.obs_var,
+        kernels.cv_optimal(out, np.asarray(y, dtype=float), self._mats(dt)[2], self._obs, self.proposal_var,
                            rng.standard_normal(out.size), lw)
         return out
 
@@ -99,7 +108,7 @@ class MotionModel(Model):
                 Q[0, 0] += (dt / self.step) * self.state_noise.var
                 lev = self.state_noise.code(dt / self.step)
             else:
-                lev = np.array([-1.0, 0, 0, 0, 0])
+                lev = np.array([-1.0, 0, 0, 0, 0, -math.inf, 1.0, 0.0])
             self._cache_dt, self._cache = dt, (F, Q, np.array([l00, l10, l11, g, e]), lev)
         return self._cache
 

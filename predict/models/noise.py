@@ -35,10 +35,16 @@ class GaussianNoise:
     def logpdf(self, x):
         return -0.5 * (np.asarray(x) / self.sigma) ** 2 - math.log(self.sigma * math.sqrt(2 * math.pi))
 
+    @property
+    def spec(self) -> str:
+        """The law as ``predict replay --obs-noise`` and a --params file take it."""
+        return f"gaussian:{self.sigma!r}"
+
     def code(self, n=1.0):
         """Kernel code of the n-step sum (see _kernels)."""
         sd = self.sigma * math.sqrt(max(n, 0.0))
-        return np.array([0.0, sd, 0.0, 0.0, math.log(sd * math.sqrt(2 * math.pi)) if sd > 0 else 0.0])
+        return np.array([0.0, sd, 0.0, 0.0, math.log(sd * math.sqrt(2 * math.pi)) if sd > 0 else 0.0, -math.inf,
+                         1.0, 0.0])
 
 
 @dataclass(frozen=True)
@@ -49,17 +55,24 @@ class GammaNoise:
     but still right-skewed; centred=False is the paper's literal one-sided law (x >= 0).
     The paper's beta is ambiguous (rate in its formula, scale in its text): here
     it is only ever `scale`; see docs/predict.md for the per-stream SI defaults.
+
+    outliers > 0 makes the law a mixture: that fraction of the density is a Gaussian of the same mean
+    and variance. A filter's likelihood needs it when its model may err: the Gamma's support is
+    bounded below, so one sample beyond every particle's bound would leave no particle possible.
     """
 
     shape: float
     scale: float
     centred: bool = True
+    outliers: float = 0.0
 
     def __post_init__(self):
         for name in ("shape", "scale"):
             v = getattr(self, name)
             if not (v > 0 and math.isfinite(v)):
                 raise ValueError(f"GammaNoise {name} must be > 0 and finite, got {v}")
+        if not 0.0 <= self.outliers < 1.0:
+            raise ValueError(f"GammaNoise outliers must be in [0, 1), got {self.outliers}")
 
     @property
     def offset(self) -> float:
@@ -74,7 +87,11 @@ class GammaNoise:
         return self.shape * self.scale ** 2
 
     def sample(self, rng: np.random.Generator, size=None):
-        return rng.gamma(self.shape, self.scale, size) - self.offset
+        x = rng.gamma(self.shape, self.scale, size) - self.offset
+        if self.outliers:
+            mixed = rng.random(size) < self.outliers
+            x = np.where(mixed, self.mean + math.sqrt(self.var) * rng.standard_normal(size), x)
+        return x
 
     def sample_sum(self, rng: np.random.Generator, n: float, size=None):
         """Sum of n i.i.d. draws in one draw: Gamma(n*shape, scale) (Gamma process for fractional n)."""
@@ -89,13 +106,28 @@ class GammaNoise:
         a, th = self.shape, self.scale
         with np.errstate(divide="ignore", invalid="ignore"):
             lp = (a - 1) * np.log(np.where(z > 0, z, 1.0)) - z / th - a * math.log(th) - gammaln(a)
-        return np.where(z > 0, lp, -np.inf)
+        lp = np.where(z > 0, lp, -np.inf)
+        if not self.outliers:
+            return lp
+        sd = math.sqrt(self.var)
+        lg = -0.5 * ((np.asarray(x, dtype=float) - self.mean) / sd) ** 2 - math.log(sd * math.sqrt(2 * math.pi))
+        return np.logaddexp(math.log1p(-self.outliers) + lp, math.log(self.outliers) + lg)
+
+    @property
+    def spec(self) -> str:
+        """The law as ``predict replay --obs-noise`` and a --params file take it."""
+        return (f"gamma:{self.shape!r}:{self.scale!r}" + ("" if self.centred else ":literal")
+                + (f":outliers={self.outliers!r}" if self.outliers else ""))
 
     def code(self, n=1.0):
-        """Kernel code of the n-step sum Gamma(n*shape, scale) (see _kernels)."""
+        """Kernel code of the n-step sum Gamma(n*shape, scale) (see _kernels); the outlier mixture's
+        log-weight, sd and mean last (the mixture is the one-step likelihood's only)."""
         a = n * self.shape
         lc = a * math.log(self.scale) + math.lgamma(a) if a > 0 else 0.0
-        return np.array([1.0, a, self.scale, n * self.offset, lc])
+        sd = math.sqrt(self.var)
+        lmix = math.log(self.outliers) if self.outliers else -math.inf
+        return np.array([1.0, a, self.scale, n * self.offset, lc + (math.log1p(-self.outliers) if self.outliers else 0.0),
+                         lmix, sd, self.mean])
 
 
 def noise_or_gaussian(law, sigma: float):
