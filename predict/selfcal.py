@@ -14,6 +14,7 @@ from __future__ import annotations
 import collections
 import math
 import os
+import threading
 
 import numpy as np
 
@@ -31,7 +32,6 @@ FITTED = {"motion": ("q", "tau_v", "sigma", "obs_noise"), "force": ("q", "tau_v"
           "contact": ("side", "sigma", "k_min", "k_max", "f_max", "eps", "q_c", "q_b")}
 
 
-_REFIT_THREAD = None
 #: the last few fits, by model and samples: the filters of one bank (pf, kf, ekf on one stream) see the
 #: same samples at the same counts, so each fit is made once (a fit is a pure function of them)
 _FITS: collections.OrderedDict = collections.OrderedDict()
@@ -58,14 +58,21 @@ def _fitted(model: str, hist, t, y, a) -> dict | None:
     return None if got is None else dict(got)
 
 
-def _refit_thread():
-    """The one worker thread background fits run on (made at the first one)."""
-    global _REFIT_THREAD
-    if _REFIT_THREAD is None:
-        from concurrent.futures import ThreadPoolExecutor
-        _REFIT_THREAD = ThreadPoolExecutor(max_workers=1, thread_name_prefix="selfcal-refit",
-                                           initializer=_low_priority)
-    return _REFIT_THREAD
+#: background fits run on one worker thread per model: a fit waits only for fits of its own kind. Cost
+#: per fit on a 5 s lee2010 run (fit + rebuilt filter): contact 16 ms, motion 10-20 ms, force 60 ms (1 kHz
+#: dynamics); on one shared thread a contact fit queued behind a bank's force fits landed 1.5-3 s late live
+_REFIT_THREADS: dict = {}
+_REFIT_MADE = threading.Lock()
+
+
+def _refit_thread(model: str):
+    """The worker thread of ``model``'s background fits (made at its first one)."""
+    with _REFIT_MADE:
+        if model not in _REFIT_THREADS:
+            from concurrent.futures import ThreadPoolExecutor
+            _REFIT_THREADS[model] = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"selfcal-refit-{model}",
+                                                       initializer=_low_priority)
+        return _REFIT_THREADS[model]
 
 
 def _low_priority() -> None:
@@ -73,7 +80,6 @@ def _low_priority() -> None:
     SCHED_FIFO loop's fitting thread would otherwise take the cores from the loops. Not SCHED_IDLE: a
     starved thread that holds the GIL stalls the loop thread waiting for it, and its fits land
     seconds late (Linux; elsewhere a no-op)."""
-    import threading
     try:
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
@@ -171,7 +177,7 @@ class SelfCalibrating(Predictor):
             return
         if self._job is None:
             hist = list(self._hist)
-            self._job = _refit_thread().submit(lambda: self._work(hist))
+            self._job = _refit_thread(self.model).submit(lambda: self._work(hist))
             self._since = []
 
     def _work(self, hist):

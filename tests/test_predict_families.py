@@ -227,6 +227,24 @@ def test_a_background_fit_is_adopted_with_the_samples_that_came_meanwhile():
     assert cost["background"] < 1.25 * cost["inline"], (cost, bg.params, inline.params)
 
 
+def test_a_contact_fit_does_not_wait_for_a_running_force_fit():
+    """Each model's background fits have their own thread: a bank's slow force fits must not hold the
+    contact PF's back (on one shared thread they landed 1.5-3 s late live)."""
+    import threading
+    from predict.selfcal import _refit_thread
+    started, gate = threading.Event(), threading.Event()
+
+    def slow_force_fit():
+        started.set()
+        return gate.wait(30)
+    force = _refit_thread("force").submit(slow_force_fit)
+    assert started.wait(30)
+    assert _refit_thread("contact").submit(lambda: "contact fit").result(timeout=30) == "contact fit"
+    assert not force.done()
+    gate.set()
+    assert force.result(timeout=30)
+
+
 def test_the_filters_of_one_stream_share_each_fit():
     """pf, kf and ekf fed the same samples (a PredictorBank) fit as often as one of them alone, and agree."""
     from predict import fit, selfcal
