@@ -136,4 +136,6 @@ class FastRNG:
         return out[0] if size is None else out
 
     def __getattr__(self, name):
+        if name == "gen":                  # not set yet (unpickling): no recursion through __getattr__
+            raise AttributeError(name)
         return getattr(self.gen, name)

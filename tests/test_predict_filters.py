@@ -360,3 +360,18 @@ def test_the_optimal_proposal_is_used_only_where_it_is_exact_or_weighted_exact()
     assert not predict.make("pf", model="force", dim=3, side=(-1, 0, 0)).model.optimal_proposal
     with pytest.raises(ValueError, match="proposal"):
         MotionModel(proposal="best")
+
+
+def test_a_filter_pickles_and_goes_on_identically():
+    """A PF (its own random stream included) survives pickling: the copy predicts and continues exactly
+    as the original (a filter can be handed to another process, or saved with a run)."""
+    import pickle
+    a = predict.make("pf", model="contact", dim=3, seed=1, side=(float("nan"), 0, 0))
+    u = np.array([0.3, 0.0, 0.05])
+    for i in range(100):
+        a.observe(i * 1e-3, np.array([-0.5 * (i > 50), 0.0, 0.0]), u)
+    b = pickle.loads(pickle.dumps(a))
+    assert np.array_equal(a.predict(0.2, u), b.predict(0.2, u))
+    for p in (a, b):
+        p.observe(0.1001, np.array([-0.5, 0.0, 0.0]), u)
+    assert np.array_equal(a.predict(0.2, u), b.predict(0.2, u))
