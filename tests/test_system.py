@@ -159,6 +159,22 @@ def test_offline_cli_writes_the_run_it_prints(tmp_path):
     assert f"pf_contact {r['master']['predictors']['pf_contact']['full']['rmse']:.3f} N" in p.stdout
 
 
+def test_offline_cli_scores_a_range_of_seeds_in_either_loop(tmp_path):
+    """--seeds N: each run's headline, then per predictor its ratio to hold-last over the seeds, the
+    same numbers as the written runs; --loop closed puts the rendered force on the hand."""
+    out = tmp_path / "runs.json"
+    p = subprocess.run([sys.executable, "-m", "dashboards", "offline", "--seed", "5", "--seeds", "2", "--duration",
+                        "1.5", "--loop", "closed", "--summary-json", str(out)], capture_output=True, text=True,
+                       timeout=180, env=ENV)
+    assert p.returncode == 0, p.stderr
+    r = json.loads(out.read_text())
+    assert [x["seed"] for x in r["runs"]] == [5, 6] and all(x["master"]["closed_loop"]["closed"] for x in r["runs"])
+    want = [x["master"]["predictors"]["pf_contact"]["full"]["rmse"] / x["master"]["predictors"]["hold"]["full"]["rmse"]
+            for x in r["runs"]]
+    assert r["ratios_to_hold"]["master pf_contact"] == pytest.approx(want)
+    assert f"master pf_contact / hold-last over seeds 5-6: mean {np.mean(want):.3f}" in p.stdout
+
+
 @pytest.mark.parametrize("argv", [
     ["slave", "--listen", "nonsense"],
     ["slave", "--listen", "127.0.0.1:99999"],
@@ -169,6 +185,7 @@ def test_offline_cli_writes_the_run_it_prints(tmp_path):
     ["dashboards", "offline", "--scenario", "no-such-scenario"],
     ["dashboards", "offline", "--up", "delay banana"],
     ["dashboards", "offline", "--bench", "-1"],
+    ["dashboards", "offline", "--seeds", "0"],
     ["dashboards", "experiment", "table2", "--preset", "nope", "--out", "{tmp}/out"],
     ["dashboards", "experiment", "pf-vs-ekf", "--scenario", "nope", "--out", "{tmp}/out"],
     ["dashboards", "snapshot", "{tmp}/missing.rrd", "--out", "{tmp}/out/x.png"],

@@ -182,6 +182,8 @@ EXAMPLES = """examples:
   python -m dashboards offline --seed 3 --summary-json run.json      # one run, its figures
   python -m dashboards offline --up "delay 20ms 2ms" --down "delay 100ms 5ms"
   python -m dashboards offline --bench 3     # the speed benchmark: first run, then warm runs (median)
+  python -m dashboards offline --seed 200 --seeds 10 --loop closed   # fresh seeds 200-209, the demo's loop:
+                                             # each run's headline, then the contact PF / hold-last ratios
 """
 
 
@@ -200,20 +202,28 @@ def parse_args(argv):
     p.add_argument("--calibrate", choices=("on", "off"), default="off",
                    help="both sides' predictors learn their parameters from the stream (predict/selfcal.py; "
                         "default off, as live: docs/predict.md#self-calibration)")
-    p.add_argument("--summary-json", metavar="FILE", help="write the whole result here")
+    p.add_argument("--loop", choices=("scenario", "open", "closed"), default="scenario",
+                   help="closed: the rendered force acts on the operator's hand (the demo's loop); default: "
+                        "the scenario's (lee2010: open, as in the paper)")
+    p.add_argument("--seeds", type=int, default=1, metavar="N",
+                   help="run seeds seed ... seed+N-1 and print the predictors' ratios to hold-last over them")
+    p.add_argument("--summary-json", metavar="FILE", help="write the whole result here (with --seeds, every run's)")
     p.add_argument("--bench", type=int, default=0, metavar="N",
                    help="time one first run and N warm runs (seeds seed+1 ... seed+N) and print the figures")
     a = p.parse_args(argv)
     if a.bench < 0:
         p.error("--bench must be >= 0")
+    if a.seeds < 1:
+        p.error("--seeds must be >= 1")
     return a
 
 
 def _config(a, seed: int) -> OfflineConfig:
     preset = None if (a.up or a.down) else a.preset
+    master = {} if a.loop == "scenario" else {"closed_loop": a.loop == "closed"}
     return OfflineConfig(scenario=a.scenario, seed=seed, particles=a.particles, duration=a.duration,
                          preset=preset, up=a.up, down=a.down, noise=not a.no_noise,
-                         calibrate=a.calibrate == "on")
+                         calibrate=a.calibrate == "on", master=master)
 
 
 def _headline(r: dict) -> str:
@@ -225,6 +235,18 @@ def _headline(r: dict) -> str:
             f"tip vs hand in free space {tr['free_rmse_m'] * 1e3:.1f} mm")
 
 
+def ratios_to_hold(runs) -> dict:
+    """Per predictor, each run's full-delay RMSE over hold-last's (the master's force predictors that
+    render, and the slave's motion PF)."""
+    out = {}
+    for side, names in (("master", ("pf_contact", "rls_contact")), ("slave", ("pf",))):
+        for name in names:
+            if all(name in x[side]["predictors"] for x in runs):
+                out[f"{side} {name}"] = [x[side]["predictors"][name]["full"]["rmse"] /
+                                         x[side]["predictors"]["hold"]["full"]["rmse"] for x in runs]
+    return out
+
+
 def run_cli(argv=None) -> int:
     import statistics
     a = parse_args(argv)
@@ -232,6 +254,15 @@ def run_cli(argv=None) -> int:
     check_config(cfg)
     r = run(cfg)
     print(_headline(r))
+    if a.seeds > 1:
+        runs = [r] + [run(_config(a, a.seed + k)) for k in range(1, a.seeds)]
+        for x in runs[1:]:
+            print(_headline(x))
+        ratios = ratios_to_hold(runs)
+        for name, v in ratios.items():
+            print(f"{name} / hold-last over seeds {a.seed}-{a.seed + a.seeds - 1}: mean {statistics.mean(v):.3f} "
+                  f"(min {min(v):.3f}, max {max(v):.3f})")
+        r = {"runs": runs, "ratios_to_hold": ratios}
     if a.bench:
         warm = []
         for k in range(1, a.bench + 1):
