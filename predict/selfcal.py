@@ -23,6 +23,12 @@ from .base import Predictor
 
 #: samples before the first fit (fit.MIN_SAMPLES targets plus the filter's start)
 FIRST_FIT = 25
+#: a rebuilt motion or force filter is brought up to date on this many of the newest kept samples (its
+#: state forgets its start within tens); a contact PF on all it kept: its particles hold the wall, which
+#: may not have been touched lately. Replaying 5,000 force samples into each of a bank's pf, kf and ekf
+#: held the loop's GIL often enough that the master's loop overran 450-670 of 5,000 ticks live; with 500,
+#: 290-470 (seed 0, 3 demos each)
+REPLAY_DYNAMICS = 500
 #: the first guess where a model's constructor defaults are far from any task: the contact PF's
 #: calibrated walk rates (its scene parts -- side, stiffness range, cap, noise -- are refitted at the
 #: first contact)
@@ -243,6 +249,8 @@ class SelfCalibrating(Predictor):
         if decision["params"] is None:
             return None
         inner = self._build_fn(**{**self.start, **self.fixed, **decision["params"]})
+        if self.model != "contact":            # dynamics forget their start: the last samples bring them up to date
+            hist = list(hist)[-REPLAY_DYNAMICS:]
         for ts, yy, uu, _ in hist:             # the recent samples, into the rebuilt filter
             inner.observe(ts, decision["sign"] * yy, uu)
         return inner
