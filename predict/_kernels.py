@@ -8,8 +8,8 @@ cached kernel is not recompiled when a kernel it calls changes in another file.
 Random numbers come from the filter's own FastRNG stream (_rng.py: seeded from its numpy Generator);
 the fused kernels draw from its state directly, the model methods through rng.standard_normal/random,
 in the same order, so both paths give equal numbers.
-Noise laws are passed as a code array (kind, a, b, offset, log-normaliser, outlier log-weight, its sd,
-its mean): kind -1 none, 0 Gaussian (a = sd), 1 Gamma (a = shape, b = scale; optionally mixed with a
+Noise laws are passed as a code array (kind, a, b, offset, log-normaliser, the outlier Gaussian's
+log-weight minus its log-normaliser, its sd, its mean): kind -1 none, 0 Gaussian (a = sd), 1 Gamma (a = shape, b = scale; optionally mixed with a
 Gaussian, GammaNoise.outliers).
 """
 from __future__ import annotations
@@ -47,8 +47,8 @@ def noise_logpdf(x, nz):
     lp = (nz[1] - 1.0) * math.log(z) - z / nz[2] - nz[4] if z > 0.0 else NEG_INF
     if nz[5] == NEG_INF:
         return lp
-    r = (x - nz[7]) / nz[6]                    # the outlier mixture's Gaussian
-    lg = nz[5] - 0.5 * r * r - math.log(nz[6] * 2.5066282746310002)
+    r = (x - nz[7]) / nz[6]                    # the outlier mixture's Gaussian (nz[5]: its normalised log-weight)
+    lg = nz[5] - 0.5 * r * r
     if lp < lg:
         lp, lg = lg, lp
     return lp + math.log1p(math.exp(lg - lp))

@@ -59,7 +59,7 @@ def test_on_skewed_noise_the_pf_beats_the_kf_with_the_same_fit():
         ratios.append(pf / score(make("kf", model="motion", dim=3, calibrate=True), s))
         laws.append(p.params.get("obs_noise") is not None)
     print("gamma-noise PF / KF:", np.round(ratios, 3), "noise law fitted:", laws)
-    # measured on these 9 seeds: 0.82-1.003, geometric mean 0.956; a Gamma law fitted on 7 (on the
+    # measured on these 9 seeds: 0.83-1.002, geometric mean 0.956; a Gamma law fitted on 7 (on the
     # other two the fitted sigma is mostly unmodelled movement, which is not skewed)
     assert math.exp(np.mean(np.log(ratios))) <= 0.98 and max(ratios) <= 1.05, ratios
     assert sum(laws) >= len(laws) / 2, laws

@@ -31,10 +31,24 @@ def test_gamma_sum_is_gamma_n_shape():
 
 
 def test_logpdf_normalised_and_zero_below_support():
-    for law in (GaussianNoise(0.3), GammaNoise(2.0, 0.2), GammaNoise(2.0, 0.2, centred=False)):
+    for law in (GaussianNoise(0.3), GammaNoise(2.0, 0.2), GammaNoise(2.0, 0.2, centred=False),
+                GammaNoise(2.0, 0.2, outliers=0.05)):
         x = np.linspace(-5, 10, 300_001)
         assert np.trapezoid(np.exp(law.logpdf(x)), x) == pytest.approx(1.0, abs=1e-4)
     assert GammaNoise(2.0, 1.0).logpdf(-2.5) == -np.inf
+
+
+@pytest.mark.parametrize("law", [GaussianNoise(0.3), GammaNoise(2.0, 0.2), GammaNoise(1.5, 0.2, centred=False),
+                                 GammaNoise(2.0, 0.2, outliers=0.05)])
+def test_the_kernels_likelihood_is_the_laws(law):
+    """The filters' kernels read a law through its code array: the same log-density, outlier mixture and
+    support bound included."""
+    from predict._kernels import noise_logpdf
+    code = law.code()
+    for x in np.linspace(-2.0, 3.0, 101):
+        want = float(law.logpdf(x))
+        got = noise_logpdf(x, code)
+        assert got == want if math.isinf(want) else got == pytest.approx(want, rel=1e-12, abs=1e-12), (x, got, want)
 
 
 @pytest.mark.parametrize("bad", [dict(shape=0, scale=1), dict(shape=1, scale=-1)])

@@ -8,7 +8,7 @@ import numpy as np
 
 from .. import _kernels as kernels
 from .base import Model
-from .noise import noise_or_gaussian
+from .noise import NO_MIXTURE, noise_or_gaussian
 
 _EMPTY = np.empty(0)
 #: the PF's importance density: "optimal" (p(x' | x, y), where it has a closed form) or "prior" (the paper's)
@@ -108,7 +108,7 @@ class MotionModel(Model):
                 Q[0, 0] += (dt / self.step) * self.state_noise.var
                 lev = self.state_noise.code(dt / self.step)
             else:
-                lev = np.array([-1.0, 0, 0, 0, 0, -math.inf, 1.0, 0.0])
+                lev = np.array([-1.0, 0, 0, 0, 0, *NO_MIXTURE])
             self._cache_dt, self._cache = dt, (F, Q, np.array([l00, l10, l11, g, e]), lev)
         return self._cache
 

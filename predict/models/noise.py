@@ -7,6 +7,10 @@ from dataclasses import dataclass
 import numpy as np
 
 
+#: the last three slots of a law's kernel code when it has no outlier mixture (see GammaNoise.code)
+NO_MIXTURE = (-math.inf, 1.0, 0.0)
+
+
 @dataclass(frozen=True)
 class GaussianNoise:
     """Zero-mean Gaussian N(0, sigma^2)."""
@@ -43,8 +47,7 @@ class GaussianNoise:
     def code(self, n=1.0):
         """Kernel code of the n-step sum (see _kernels)."""
         sd = self.sigma * math.sqrt(max(n, 0.0))
-        return np.array([0.0, sd, 0.0, 0.0, math.log(sd * math.sqrt(2 * math.pi)) if sd > 0 else 0.0, -math.inf,
-                         1.0, 0.0])
+        return np.array([0.0, sd, 0.0, 0.0, math.log(sd * math.sqrt(2 * math.pi)) if sd > 0 else 0.0, *NO_MIXTURE])
 
 
 @dataclass(frozen=True)
@@ -120,14 +123,15 @@ class GammaNoise:
                 + (f":outliers={self.outliers!r}" if self.outliers else ""))
 
     def code(self, n=1.0):
-        """Kernel code of the n-step sum Gamma(n*shape, scale) (see _kernels); the outlier mixture's
-        log-weight, sd and mean last (the mixture is the one-step likelihood's only)."""
+        """Kernel code of the n-step sum Gamma(n*shape, scale) (see _kernels); last, the outlier mixture's
+        log-weight with its Gaussian's normaliser, its sd and mean (the mixture is the one-step likelihood's only)."""
         a = n * self.shape
         lc = a * math.log(self.scale) + math.lgamma(a) if a > 0 else 0.0
+        if not self.outliers:
+            return np.array([1.0, a, self.scale, n * self.offset, lc, *NO_MIXTURE])
         sd = math.sqrt(self.var)
-        lmix = math.log(self.outliers) if self.outliers else -math.inf
-        return np.array([1.0, a, self.scale, n * self.offset, lc + (math.log1p(-self.outliers) if self.outliers else 0.0),
-                         lmix, sd, self.mean])
+        return np.array([1.0, a, self.scale, n * self.offset, lc - math.log1p(-self.outliers),
+                         math.log(self.outliers) - math.log(sd * math.sqrt(2 * math.pi)), sd, self.mean])
 
 
 def noise_or_gaussian(law, sigma: float):
