@@ -187,6 +187,7 @@ def test_offline_cli_scores_a_range_of_seeds_in_either_loop(tmp_path):
     ["dashboards", "offline", "--up", "delay banana"],
     ["dashboards", "offline", "--bench", "-1"],
     ["dashboards", "offline", "--seeds", "0"],
+    ["dashboards", "offline", "--seeds", "2", "--bench", "1"],
     ["dashboards", "experiment", "table2", "--preset", "nope", "--out", "{tmp}/out"],
     ["dashboards", "experiment", "pf-vs-ekf", "--scenario", "nope", "--out", "{tmp}/out"],
     ["dashboards", "snapshot", "{tmp}/missing.rrd", "--out", "{tmp}/out/x.png"],

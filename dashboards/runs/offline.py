@@ -215,6 +215,8 @@ def parse_args(argv):
         p.error("--bench must be >= 0")
     if a.seeds < 1:
         p.error("--seeds must be >= 1")
+    if a.seeds > 1 and a.bench:
+        p.error("--seeds and --bench do not combine (both run the seeds after --seed)")
     return a
 
 
@@ -255,9 +257,10 @@ def run_cli(argv=None) -> int:
     r = run(cfg)
     print(_headline(r))
     if a.seeds > 1:
-        runs = [r] + [run(_config(a, a.seed + k)) for k in range(1, a.seeds)]
-        for x in runs[1:]:
-            print(_headline(x))
+        runs = [r]
+        for k in range(1, a.seeds):
+            runs.append(run(_config(a, a.seed + k)))
+            print(_headline(runs[-1]))
         ratios = ratios_to_hold(runs)
         for name, v in ratios.items():
             print(f"{name} / hold-last over seeds {a.seed}-{a.seed + a.seeds - 1}: mean {statistics.mean(v):.3f} "
