@@ -38,6 +38,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from predict.evaluation import StreamEvaluator
 from netem.link.stats import duration_stats as _stats
@@ -139,6 +140,84 @@ class ForwardDelay:
         return self._fast + math.copysign(max(0.0, abs(diff) - self.deadband), diff)
 
 
+#: The rows of LoopMetrics' sums: every true force sample, those in contact, those in free space.
+SCORED = ("all", "contact", "free")
+
+
+@njit("void(f8[:], f8[:, :], f8[:], f8[:, :], f8, f8, f8[:, :])", cache=True)
+def _add_felt(ts, rows, st, truths, dt, contact_threshold, sums):
+    """Each truth (sample time ``st``) against what the hand felt then (the last tick at or before it,
+    ``rows``: rendered force (3) | hand deviation (3)): sums[SCORED row] += (1, |force error|^2,
+    |deviation|^2), and the largest |deviation| in [3]. Compiled with _add_lagged, for the same reason."""
+    end = ts[ts.shape[0] - 1] + dt
+    for b in range(st.shape[0]):
+        i = np.searchsorted(ts, st[b] + 1e-9, side="right") - 1     # 1 ns: k dt + l dt may round below (k + l) dt
+        if i < 0 or st[b] > end:
+            continue
+        e2 = d2 = t2 = 0.0
+        for a in range(3):
+            e = rows[i, a] - truths[b, a]
+            e2 += e * e
+            d2 += rows[i, 3 + a] * rows[i, 3 + a]
+            t2 += truths[b, a] * truths[b, a]
+        d = math.sqrt(d2)
+        for k in (0, 1 if math.sqrt(t2) > contact_threshold else 2):
+            sums[k, 0] += 1.0
+            sums[k, 1] += e2
+            sums[k, 2] += d2
+            sums[k, 3] = max(sums[k, 3], d)
+
+
+@njit("i8(f8[:], f8[:, :], f8[:], f8[:, :], i8[:], f8, f8, f8[:], f8[:, :], f8[:], f8[:])", cache=True)
+def _add_lagged(ts, rows, st, truths, lag_steps, dt, lag_max, c_rt, c_r, c_rr, c_t):
+    """The lag correlation's sums over the truths (sample times ``st``) whose whole lag window is in the
+    ticks held (``ts``, increasing; ``rows[:, :3]`` the force the hand felt from each tick on): for
+    each lag l the rendered force R at st + l dt (the last tick at or before it) adds R.truth to
+    c_rt[l], R to c_r[l] and |R|^2 to c_rr[l]; c_t gets the truth and |truth|^2. Returns how many
+    truths were added. On a regular run of ticks the lagged ticks are found by index arithmetic,
+    where they are irregular (a late live loop) by search. Compiled: in numpy this was a ~0.5 ms
+    spike on the 1 kHz loop every batch."""
+    n, L = ts.shape[0], lag_steps.shape[0]
+    span = (lag_steps[L - 1] - lag_steps[0]) * dt
+    end = ts[n - 1] + dt
+    idx = np.empty(L, dtype=np.int64)
+    added = 0
+    for b in range(st.shape[0]):
+        s = st[b]
+        if s + lag_max > end:
+            continue
+        i = np.searchsorted(ts, s + 1e-9, side="right") - 1     # 1 ns: k dt + l dt may round below (k + l) dt
+        lo, hi = i + lag_steps[0], i + lag_steps[L - 1]
+        if i >= 0 and lo >= 0 and hi < n and abs(ts[hi] - ts[lo] - span) < 0.5 * dt:
+            for lag in range(L):
+                idx[lag] = i + lag_steps[lag]
+        else:
+            inside = True
+            for lag in range(L):
+                q = s + lag_steps[lag] * dt
+                if q < ts[0] or q > end:
+                    inside = False
+                    break
+                idx[lag] = np.searchsorted(ts, q + 1e-9, side="right") - 1
+            if not inside:
+                continue
+        t0, t1, t2 = truths[b, 0], truths[b, 1], truths[b, 2]
+        for lag in range(L):
+            k = idx[lag]
+            r0, r1, r2 = rows[k, 0], rows[k, 1], rows[k, 2]
+            c_rt[lag] += r0 * t0 + r1 * t1 + r2 * t2
+            c_r[lag, 0] += r0
+            c_r[lag, 1] += r1
+            c_r[lag, 2] += r2
+            c_rr[lag] += r0 * r0 + r1 * r1 + r2 * r2
+        c_t[0] += t0
+        c_t[1] += t1
+        c_t[2] += t2
+        c_t[3] += t0 * t0 + t1 * t1 + t2 * t2
+        added += 1
+    return added
+
+
 class LoopMetrics:
     """The closed_loop figures of one run, online and in bounded memory (docs/master.md, "Closing the loop").
 
@@ -182,11 +261,11 @@ class LoopMetrics:
         self._x = None
         self._intended = None
         # transparency and deviation sums: key -> [n, sum |r - t|^2, sum |dev|^2, max |dev|]
-        self._sums = {k: [0, 0.0, 0.0, 0.0] for k in ("all", "contact", "free")}
+        self._sums = np.zeros((len(SCORED), 4))
         L = self.lag_steps.size
         self._c_n = 0
         self._c_rt, self._c_r, self._c_rr = np.zeros(L), np.zeros((L, 3)), np.zeros(L)
-        self._c_t, self._c_tt = np.zeros(3), 0.0
+        self._c_t = np.zeros(4)                 # sum of the truths (3), sum of |truth|^2
         # dwells: the current one [start, n, sum F (3), sum |F|^2], the finished ones
         self._dwell = None
         self._dwell_start = None
@@ -275,9 +354,7 @@ class LoopMetrics:
         """Score the pending truths whose lag window has passed (all of them when ``final``).
 
         The force the hand felt at a time t is the one applied at the last tick <= t (the device
-        holds it until the next tick), so a skipped tick of the live loop is held, not lost. On the
-        offline driver's regular grid the lagged ticks are found by index arithmetic; where the ticks
-        are irregular (a late live loop) by search.
+        holds it until the next tick), so a skipped tick of the live loop is held, not lost.
         """
         pending, ready = self._pending, []
         while pending and (final or pending[0][0] + self.lag_max <= now):    # FIFO by arrival: nearly by time
@@ -291,46 +368,10 @@ class LoopMetrics:
         st = np.array([p[0] for p in ready])
         tr = np.array([p[1] for p in ready])
         corr = np.array([p[2] for p in ready])
-        i = np.searchsorted(ts, st + 1e-9, side="right") - 1   # 1 ns: k dt + l dt may round below (k + l) dt
-        ok = (i >= 0) & (st <= ts[-1] + dt)
-        if not np.any(ok):
-            return
-        i, st, tr, corr = i[ok], st[ok], tr[ok], corr[ok]
-        rows = self._rows[i]
-        err2 = np.sum((rows[:, :3] - tr) ** 2, axis=1)
-        dev = np.sqrt(np.sum(rows[:, 3:] ** 2, axis=1))
-        contact = np.sqrt(np.sum(tr ** 2, axis=1)) > self.contact_threshold
-        for key, sel in (("all", slice(None)), ("contact", contact), ("free", ~contact)):
-            e, d = err2[sel], dev[sel]
-            if e.size:
-                acc = self._sums[key]
-                acc[0] += int(e.size)
-                acc[1] += float(e.sum())
-                acc[2] += float(np.sum(d * d))
-                acc[3] = max(acc[3], float(d.max()))
-        if not np.any(corr):            # the lag statistics take every corr_every-th sample: plenty, 1/5 the cost
-            return
-        i, st, tr = i[corr], st[corr], tr[corr]
-        lags = self.lag_steps
-        idx = i[:, None] + lags[None, :]
-        inside = (idx[:, 0] >= 0) & (idx[:, -1] < n)
-        regular = np.zeros(i.size, dtype=bool)
-        regular[inside] = np.abs(ts[idx[inside, -1]] - ts[idx[inside, 0]] - (lags[-1] - lags[0]) * dt) < 0.5 * dt
-        if not np.all(regular):                                  # irregular ticks: find each lagged tick
-            q = st[~regular, None] + lags[None, :] * dt
-            j = np.searchsorted(ts, q.ravel() + 1e-9, side="right").reshape(q.shape) - 1
-            j[(q < ts[0]) | (q > ts[-1] + dt)] = -1
-            idx[~regular] = j
-        full = np.all(idx >= 0, axis=1) & (st + self.lag_max <= ts[-1] + dt)
-        if np.any(full):
-            R = self._rows[idx[full], :3]                  # (B, L, 3)
-            T = tr[full]                                   # (B, 3)
-            self._c_n += int(T.shape[0])
-            self._c_rt += np.einsum("bla,ba->l", R, T)
-            self._c_r += R.sum(axis=0)
-            self._c_rr += np.einsum("bla,bla->l", R, R)
-            self._c_t += T.sum(axis=0)
-            self._c_tt += float(np.sum(T * T))
+        _add_felt(ts, self._rows, st, tr, dt, self.contact_threshold, self._sums)
+        if np.any(corr):            # the lag statistics take every corr_every-th sample: plenty, 1/5 the cost
+            self._c_n += _add_lagged(ts, self._rows, st[corr], tr[corr], self.lag_steps, dt, self.lag_max,
+                                     self._c_rt, self._c_r, self._c_rr, self._c_t)
 
     # -- results ------------------------------------------------------------------------------
     def correlation(self) -> np.ndarray | None:
@@ -338,9 +379,9 @@ class LoopMetrics:
         n = self._c_n
         if n < 2:
             return None
-        cov = self._c_rt - (self._c_r @ self._c_t) / n
+        cov = self._c_rt - (self._c_r @ self._c_t[:3]) / n
         var_r = self._c_rr - np.sum(self._c_r ** 2, axis=1) / n
-        var_t = self._c_tt - float(self._c_t @ self._c_t) / n
+        var_t = self._c_t[3] - float(self._c_t[:3] @ self._c_t[:3]) / n
         with np.errstate(invalid="ignore", divide="ignore"):
             c = cov / np.sqrt(var_r * var_t)
         return np.where(np.isfinite(c), c, np.nan)
@@ -350,7 +391,8 @@ class LoopMetrics:
         self._close_dwell()
         self._dwell_start = None
         out = {}
-        for key, (n, e2, d2, dmax) in self._sums.items():
+        for key, (n, e2, d2, dmax) in zip(SCORED, self._sums.tolist()):
+            n = int(n)
             out[key] = {"n": n, "force_rmse_n": math.sqrt(e2 / n) if n else None,
                         "hand_deviation_rms_mm": math.sqrt(d2 / n) * 1e3 if n else None,
                         "hand_deviation_max_mm": dmax * 1e3 if n else None}

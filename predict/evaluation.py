@@ -27,6 +27,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 #: The paper's window of largest delay, seconds after the run's origin.
 PAPER_WINDOW = (3.0, 3.5)
@@ -103,7 +104,9 @@ class StreamEvaluator:
         self._bins = np.zeros((self._n_bins, p, g, 3))
         self._bin_delay = np.zeros((self._n_bins, 2))      # Σ delay, n
         self.unscored = 0                                  # truths older than the ring (or before any tick)
-        self._group_cols = [np.arange(self.dim)[c] for c in self.groups.values()]
+        self._group_mask = np.zeros((g, self.dim), dtype=bool)     # group x column: the column is scored in it
+        for k, cols in enumerate(self.groups.values()):
+            self._group_mask[k, cols] = True
         if self.record:
             self._truth_log = _Log(self.dim)
             self._full_log = _Log(self._width)
@@ -126,7 +129,7 @@ class StreamEvaluator:
     def add_truth(self, t: float, value, arrival: float | None = None, one_step: dict | None = None) -> None:
         """The true value at sample time ``t`` (received at ``arrival``), and optionally each
         predictor's one-step estimate for ``t``, made before this sample was observed."""
-        truth = np.asarray(value, dtype=float).reshape(self.dim)
+        truth = np.array(value, dtype=float).reshape(self.dim)      # a copy: datagram views are read-only
         if self.record:
             self._truth_log.append(t, truth.tolist())
         if arrival is not None:
@@ -184,13 +187,7 @@ class StreamEvaluator:
 
     def _accumulate(self, acc: np.ndarray, est: np.ndarray, truth: np.ndarray) -> None:
         """Add one sample's errors to ``acc`` (predictors × groups × [n, Σe², Σ|e|])."""
-        err = est.reshape(len(self.names), self.dim) - truth
-        for g, cols in enumerate(self._group_cols):
-            e2 = np.sum(err[:, cols] ** 2, axis=1)
-            ok = np.isfinite(e2)
-            acc[ok, g, 0] += 1.0
-            acc[ok, g, 1] += e2[ok]
-            acc[ok, g, 2] += np.sqrt(e2[ok])
+        _add_errors(acc, est, truth, self._group_mask)
 
     def _bin(self, t: float) -> int | None:
         if self.origin is None:
@@ -239,6 +236,26 @@ class StreamEvaluator:
             out[f"full/{n}"] = self._full_log.arrays(cols)
             out[f"one_step/{n}"] = self._one_step_log.arrays(cols)
         return out
+
+
+@njit("void(f8[:, :, :], f8[:], f8[:], b1[:, :])", cache=True)
+def _add_errors(acc, est, truth, mask):
+    """acc[p, g] += (1, e², |e|) for predictor p and column group g (``mask[g]``), e² being the squared
+    error over the group's columns of p's block of ``est``; a non-finite e² is not counted. Compiled
+    (eagerly, at import): a receiver scores every truth against every predictor, three times, on its
+    1 kHz loop, where the numpy version cost ~150 µs per truth."""
+    d = truth.shape[0]
+    for p in range(acc.shape[0]):
+        for g in range(acc.shape[1]):
+            e2 = 0.0
+            for c in range(d):
+                if mask[g, c]:
+                    e = est[p * d + c] - truth[c]
+                    e2 += e * e
+            if math.isfinite(e2):
+                acc[p, g, 0] += 1.0
+                acc[p, g, 1] += e2
+                acc[p, g, 2] += math.sqrt(e2)
 
 
 def _errors(acc_row: np.ndarray) -> dict:

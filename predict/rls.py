@@ -16,6 +16,21 @@ import numpy as np
 from .base import Predictor
 
 
+#: Diffs before the noise sd is first estimated.
+NOISE_MIN = 20
+
+
+def _median_columns(a: np.ndarray) -> np.ndarray:
+    """np.median(a, axis=0) by one partition: np.median's wrapper was most of this filter's
+    per-sample cost (~25 µs of ~30)."""
+    n = a.shape[0]
+    h = n // 2
+    if n % 2:
+        return np.partition(a, h, axis=0)[h]
+    p = np.partition(a, (h - 1, h), axis=0)
+    return (p[h - 1] + p[h]) / 2
+
+
 class HingeRLS(Predictor):
     kind = "rls"
 
@@ -53,37 +68,43 @@ class HingeRLS(Predictor):
             self._level = y.copy()                      # the free-space level starts at the first sample
         self._last_y = y.copy()
         n = min(self._n_diffs, self.noise_window)
-        sigma = np.median(self._diffs[:n], axis=0) / (0.6745 * np.sqrt(2)) if n >= 20 else None
-        for a in range(self.dim):
-            if sigma is not None and abs(y[a]) > 6 * sigma[a]:
-                self._rls(a, u[a], y[a])
+        sigma = (_median_columns(self._diffs[:n]) / (0.6745 * np.sqrt(2))).tolist() if n >= NOISE_MIN else None
+        for a, (ya, ua) in enumerate(zip(y.tolist(), u.tolist())):     # Python floats: 3 axes, no numpy calls
+            if sigma is not None and abs(ya) > 6 * sigma[a]:
+                self._rls(a, ua, ya)
                 self._n_contact[a] += 1
-                self._contact_sign[a] += np.sign(y[a])
-                self._peak[a] = max(self._peak[a], abs(y[a]))
+                self._contact_sign[a] += (ya > 0) - (ya < 0)
+                self._peak[a] = max(self._peak[a], abs(ya))
             else:
-                self._level[a] += 0.02 * (y[a] - self._level[a])
+                self._level[a] += 0.02 * (ya - self._level[a])
         return True
 
     def _rls(self, a: int, u: float, y: float) -> None:
-        x = np.array([1.0, u])
-        P = self._P[a]
-        Px = P @ x
-        k = Px / (self.lam + x @ Px)
-        self._theta[a] += k * (y - x @ self._theta[a])
-        self._P[a] = (P - np.outer(k, Px)) / self.lam
+        """One RLS step of axis ``a`` on regressor (1, u), in scalars: numpy's per-call cost on 2x2
+        matrices was most of the step."""
+        (p00, p01), (p10, p11) = self._P[a].tolist()
+        px0, px1 = p00 + p01 * u, p10 + p11 * u
+        den = self.lam + px0 + u * px1
+        k0, k1 = px0 / den, px1 / den
+        th0, th1 = self._theta[a].tolist()
+        r = y - (th0 + th1 * u)
+        self._theta[a] = (th0 + k0 * r, th1 + k1 * r)
+        lam = self.lam
+        self._P[a] = ((p00 - k0 * px0) / lam, (p01 - k0 * px1) / lam), ((p10 - k1 * px0) / lam, (p11 - k1 * px1) / lam)
 
     def predict(self, t, u=None) -> np.ndarray:
         """The hinge at the input u given now (the newest sample's input if none; NaN before any)."""
         if self.last_sample_time is None:
             return np.full(self.dim, np.nan)
         u = self._last_u if u is None else self._vec(u, "u")
-        out = self._level.copy()
-        for a in range(self.dim):
+        out = self._level.tolist()
+        for a, (ua, (th0, th1)) in enumerate(zip(u.tolist(), self._theta.tolist())):
             if self._n_contact[a] >= self.min_contact:
-                f = self._theta[a, 0] + self._theta[a, 1] * u[a]
-                if np.sign(f) == np.sign(self._contact_sign[a]) and abs(f) > abs(self._level[a]):
-                    out[a] = np.clip(f, -1.5 * self._peak[a], 1.5 * self._peak[a])
-        return out
+                f = th0 + th1 * ua
+                if f * self._contact_sign[a] > 0 and abs(f) > abs(out[a]):
+                    cap = 1.5 * self._peak[a]
+                    out[a] = min(max(f, -cap), cap)
+        return np.array(out)
 
     def _diag(self) -> dict:
         return {"contact_samples": self._n_contact.tolist(), "theta": self._theta.tolist()}
