@@ -16,6 +16,10 @@ PROPOSALS = ("optimal", "prior")
 #: for a Gamma law, the proposal's Gaussian stand-in for the likelihood has this many times its variance:
 #: with the law's own, the Gamma's exponential tail makes the importance weights' variance infinite
 GAMMA_PROPOSAL_WIDENING = 2.0
+#: a transition is reused for a gap within this relative distance of the gap it was built for: live sample
+#: gaps jitter by microseconds, and rebuilding it for every 1 kHz sample cost ~15 µs per filter on the
+#: master's loop; over dt (1 +- 1e-3) the process covariance differs by < 0.3 %, far inside q's uncertainty
+DT_REUSE = 1e-3
 
 
 class MotionModel(Model):
@@ -84,9 +88,9 @@ class MotionModel(Model):
 
     def _mats(self, dt):
         """(F, Q, L, lev): transition, process covariance, [Cholesky factor l00, l10, l11, g, e], Levy code,
-        cached for repeated dt."""
+        cached for repeated dt (within DT_REUSE)."""
         c = self._cache_dt
-        if c is None or abs(dt - c) > 1e-12 * dt:     # jittery float gaps (t[k] - t[k-1]) still hit
+        if c is None or abs(dt - c) > DT_REUSE * dt:
             q = self.q
             g, e = self._gain(dt)
             F = np.array([[1.0, g], [0.0, e]])
