@@ -20,7 +20,8 @@ REL = 1e-9
 def pinned_summary() -> dict:
     from dashboards.runs.offline import OfflineConfig, run
     r = run(OfflineConfig(seed=1))
-    r.pop("wall_time_s")                      # the one field that is not a function of the seed
+    r.pop("wall_time_s")                      # the two fields that are not functions of the seed
+    r.pop("tick_cost_us")
     return json.loads(json.dumps(r))          # tuples -> lists, as in the file
 
 

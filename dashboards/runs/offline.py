@@ -133,8 +133,11 @@ def run(cfg: OfflineConfig) -> dict:
     got = {"motion": 0, "force": 0}
     delays = {"up": [], "down": []}
     echo = None                        # forward delay of the newest motion sample the slave has
+    cost_ns = np.zeros((n_ticks, 2), dtype=np.int64)     # each tick's master and slave core time
+    clock = time.perf_counter_ns
     for k in range(n_ticks):
         now = k * dt
+        c0 = clock()
         while to_master and to_master[0][0] <= now:
             dep, _, t_s, vals, truth, fwd = heapq.heappop(to_master)
             got["force"] += 1
@@ -143,11 +146,13 @@ def run(cfg: OfflineConfig) -> dict:
             if fwd is not None:
                 master.on_forward_delay(fwd)
         motion, _ = master.tick(now)
+        c1 = clock()
         if motion is not None:
             sent["motion"] += 1
             for dep in up.process(now, MOTION_BYTES):
                 seq += 1
                 heapq.heappush(to_slave, (dep, seq, now, motion[0], motion[1]))
+        c2 = clock()
         while to_slave and to_slave[0][0] <= now:
             dep, _, t_s, vals, truth = heapq.heappop(to_slave)
             got["motion"] += 1
@@ -155,6 +160,7 @@ def run(cfg: OfflineConfig) -> dict:
             slave.on_motion(t_s, dep, vals, truth)
             echo = dep - t_s           # what the link's echo fields tell the master (netem/link/session.py)
         f_sent, f_true, state = slave.tick(now)
+        cost_ns[k] = c1 - c0, clock() - c2
         sent["force"] += 1
         for dep in down.process(now, FORCE_BYTES):
             seq += 1
@@ -169,11 +175,19 @@ def run(cfg: OfflineConfig) -> dict:
     s_sum["delay_ms"] = delay_stats(delays["up"])
     result = {"mode": "offline", "scenario": sc.name, "seed": cfg.seed, "particles": cfg.particles,
               "duration_s": duration, "master": m_sum, "slave": s_sum,
-              "wall_time_s": time.perf_counter() - wall0}
+              "wall_time_s": time.perf_counter() - wall0, "tick_cost_us": _tick_cost(cost_ns)}
     if cfg.keep_series:
         result["series"] = {"master": master.evaluator.series(), "slave": slave.evaluator.series(),
                             "delay_up": np.asarray(delays["up"]), "delay_down": np.asarray(delays["down"])}
     return result
+
+
+def _tick_cost(cost_ns: np.ndarray) -> dict:
+    """Per side, the core's time per 1 kHz tick (µs: median, p99, max): what the live loop must fit in a
+    period (the shells add the link and telemetry)."""
+    us = cost_ns / 1e3
+    return {side: {"median": float(np.median(us[:, j])), "p99": float(np.percentile(us[:, j], 99)),
+                   "max": float(us[:, j].max())} for j, side in enumerate(("master", "slave"))}
 
 
 # ----------------------------------------------------------------------------- CLI
@@ -274,6 +288,9 @@ def run_cli(argv=None) -> int:
         print(f"bench: first run (imports done, numba caches loading) {r['wall_time_s']:.3f} s; "
               f"warm median {statistics.median(warm):.3f} s over {a.bench} "
               f"({', '.join(f'{x:.3f}' for x in warm)}); target <= 2 s for 5 s of lee2010")
+        for side, c in w["tick_cost_us"].items():
+            print(f"bench: {side} core per tick (last warm run) median {c['median']:.0f} µs, p99 {c['p99']:.0f}, "
+                  f"max {c['max']:.0f} (the live loop's period: 1000)")
         r["bench"] = {"first_s": r["wall_time_s"], "warm_s": warm, "warm_median_s": statistics.median(warm)}
     runtime.write_json(a.summary_json, r)
     return 0

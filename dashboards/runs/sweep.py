@@ -55,6 +55,7 @@ def run_job(job: dict) -> dict:
     wall = res.pop("wall_time_s", None)
     res["kind"], res["particles"], res["seed"] = job["kind"], job.get("particles"), job["seed"]
     res["run_info"] = {"wall_time_s": wall, "job_wall_s": time.perf_counter() - t0,
+                       "tick_cost_us": res.pop("tick_cost_us", None),
                        "host": socket.gethostname(), "pid": os.getpid()}
     return res
 
