@@ -260,7 +260,7 @@ class LoopMetrics:
         self.po = PassivityObserver(dt)
         self._x = None
         self._intended = None
-        # transparency and deviation sums: key -> [n, sum |r - t|^2, sum |dev|^2, max |dev|]
+        # transparency and deviation sums, one row per SCORED: [n, sum |r - t|^2, sum |dev|^2, max |dev|]
         self._sums = np.zeros((len(SCORED), 4))
         L = self.lag_steps.size
         self._c_n = 0
