@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import make
+from .metrics import diff_noise_sd
 
 TICK = 2e-3        # scored every 2 ms (the predictors run at the receiver's 1 kHz; 500 Hz is plenty to score)
 
@@ -178,7 +179,7 @@ def score(predictor, s: Stream, dims=slice(0, 3), warmup: float = 1.0) -> float:
 def best_cv_kf(s: Stream, qs=None) -> tuple[float, float]:
     """(RMSE, q) of a constant-velocity KF whose q (and sigma, from the sensor) is grid-searched on the
     stream itself: the hand-tuned baseline a user would build."""
-    sigma = float(np.median(np.abs(np.diff(s.y, axis=0)))) / (0.6745 * math.sqrt(2))
+    sigma = diff_noise_sd(np.abs(np.diff(s.y, axis=0)), pooled=True)
     best = (math.inf, None)
     for q in qs if qs is not None else 10.0 ** np.arange(-6, 9, 1.0):
         r = score(make("kf", model="motion", dim=s.y.shape[1], q=q, sigma=sigma), s)

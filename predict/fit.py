@@ -30,6 +30,8 @@ import numpy as np
 from numba import njit
 from scipy import optimize
 
+from .metrics import diff_noise_sd
+
 #: log10 grids of r = q / sigma^2 (1/s^3) and tau_v (s); inf = constant velocity
 R_GRID = np.arange(-2.0, 13.0, 1.0)
 TAU_GRID = (1e-3, 3e-3, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0, math.inf)
@@ -160,7 +162,7 @@ def fit_dynamics(t, y, arrival, axes=None) -> dict:
     s = _Stream(t, y, arrival, axes)
     if s.target.size < MIN_SAMPLES:
         raise ValueError(f"{s.target.size} usable samples; fitting needs at least {MIN_SAMPLES}")
-    noise = np.median(np.abs(np.diff(s.y, axis=0)), axis=0) / (0.6745 * math.sqrt(2))
+    noise = diff_noise_sd(np.abs(np.diff(s.y, axis=0)))
     spread = np.percentile(s.y, 95, axis=0) - np.percentile(s.y, 5, axis=0)
     excited = bool(np.any(spread > MIN_EXCITATION * np.maximum(noise, 1e-300)))
     best = (math.inf, None, None)
@@ -262,7 +264,7 @@ def fit_contact(y, u, sigma: float | None = None) -> dict:
     y, u = np.asarray(y, float), np.asarray(u, float)
     y, u = y.reshape(len(y), -1), u.reshape(len(u), -1)
     if sigma is None:
-        sigma = float(np.median(np.abs(np.diff(y, axis=0)))) / (0.6745 * math.sqrt(2)) or 1e-3   # MAD of noise
+        sigma = diff_noise_sd(np.abs(np.diff(y, axis=0)), pooled=True) or 1e-3
     side, slopes, caps, explained, misfits = [], [], [], [], []
     for a in range(y.shape[1]):
         on = np.abs(y[:, a]) > CONTACT_SDS * sigma

@@ -4,6 +4,23 @@ from __future__ import annotations
 import numpy as np
 
 
+def diff_noise_sd(abs_diffs, pooled: bool = False):
+    """The sensor noise's sd from |differences| of consecutive samples (rows): their median / (0.6745 sqrt 2),
+    a MAD that the signal's own steps barely move. Per column (an array), or one float over all with
+    ``pooled``. The median is one np.partition: the RLS baseline calls this on every sample, where
+    np.median's wrapper was most of its cost."""
+    a = np.asarray(abs_diffs, dtype=float)
+    a = a.reshape(-1, 1) if pooled else a.reshape(a.shape[0], -1)
+    n, h = a.shape[0], a.shape[0] // 2
+    if n % 2:
+        med = np.partition(a, h, axis=0)[h]
+    else:
+        p = np.partition(a, (h - 1, h), axis=0)
+        med = (p[h - 1] + p[h]) / 2
+    sd = med / (0.6745 * np.sqrt(2))
+    return float(sd[0]) if pooled else sd
+
+
 def errors(pred, truth) -> dict:
     """{'mse', 'rmse', 'mae', 'n'} over rows whose prediction and truth are finite."""
     p, t = np.asarray(pred, dtype=float), np.asarray(truth, dtype=float)

@@ -14,21 +14,11 @@ from __future__ import annotations
 import numpy as np
 
 from .base import Predictor
+from .metrics import diff_noise_sd
 
 
 #: Diffs before the noise sd is first estimated.
 NOISE_MIN = 20
-
-
-def _median_columns(a: np.ndarray) -> np.ndarray:
-    """np.median(a, axis=0) by one partition: np.median's wrapper was most of this filter's
-    per-sample cost (~25 µs of ~30)."""
-    n = a.shape[0]
-    h = n // 2
-    if n % 2:
-        return np.partition(a, h, axis=0)[h]
-    p = np.partition(a, (h - 1, h), axis=0)
-    return (p[h - 1] + p[h]) / 2
 
 
 class HingeRLS(Predictor):
@@ -68,7 +58,7 @@ class HingeRLS(Predictor):
             self._level = y.copy()                      # the free-space level starts at the first sample
         self._last_y = y.copy()
         n = min(self._n_diffs, self.noise_window)
-        sigma = (_median_columns(self._diffs[:n]) / (0.6745 * np.sqrt(2))).tolist() if n >= NOISE_MIN else None
+        sigma = diff_noise_sd(self._diffs[:n]).tolist() if n >= NOISE_MIN else None
         for a, (ya, ua) in enumerate(zip(y.tolist(), u.tolist())):     # Python floats: 3 axes, no numpy calls
             if sigma is not None and abs(ya) > 6 * sigma[a]:
                 self._rls(a, ua, ya)

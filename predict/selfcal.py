@@ -288,9 +288,11 @@ class SelfCalibrating(Predictor):
     def _same_law(self, a, b) -> bool:
         """Whether two fitted noise laws (None: Gaussian) are alike: the same kind, shapes within
         relative_change."""
-        if a is None or b is None:
+        if a is None or b is None or type(a) is not type(b):
             return a is b
-        return type(a) is type(b) and abs(math.log(a.shape / b.shape)) <= math.log1p(self.relative_change)
+        if not hasattr(a, "shape"):             # a law given, not fitted (Gaussian): alike when equal
+            return a == b
+        return abs(math.log(a.shape / b.shape)) <= math.log1p(self.relative_change)
 
     def _changed(self, new: dict) -> bool:
         old = self.params
