@@ -19,3 +19,6 @@ CONTACT: dict = {"side": (float("nan"), 0, 0), "f_max": 8.0, "k_min": 100.0, "k_
 #: very same ones): white acceleration q (m^2/s^3) on a velocity that forgets itself over tau_v (s), so
 #: extrapolations over the delay overshoot less where the operator stops.
 MOTION: dict = {"q": 0.1, "tau_v": 0.3}
+
+#: Every model's defaults by name (the cores' model_params layout; an offline run gives both sides all).
+MODELS: dict = {"motion": MOTION, "force": FORCE, "contact": CONTACT}

@@ -108,7 +108,7 @@ def load_params(path) -> dict:
         raise ReplayError(f"--params {path}: {e.strerror}") from None
     except tomllib.TOMLDecodeError as e:
         raise ReplayError(f"--params {path}: not TOML ({e})") from None
-    raw = raw.get("params", raw)
+    raw = raw.get("params", {k: v for k, v in raw.items() if k != "model"})   # fit's layout, or all at the top
     out = {k: tuple(v) if isinstance(v, list) else v for k, v in raw.items() if not isinstance(v, dict)}
     if isinstance(out.get("obs_noise"), str):
         out["obs_noise"] = parse_noise(out["obs_noise"], f"--params {path}: obs_noise")

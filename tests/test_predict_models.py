@@ -142,6 +142,23 @@ def test_contact_model_hinge_per_axis():
         m.output(X)
 
 
+@pytest.mark.parametrize("lag", [0.02, -0.015])
+def test_contact_model_input_lag_either_way(lag):
+    """u_eff = u - lag v: a tip that lags its command (lag > 0) or leads it (lag < 0, an impedance
+    controller's damping on the command's velocity); v is the input's 10 ms EMA velocity, which a
+    constant-velocity input reaches exactly."""
+    m = ContactModel(dim=1, eps=1e-6, side=(1,), friction=False, lag=lag)
+    v, dt = 0.1, 1e-3
+    m.reset()
+    for k in range(200):
+        m._observe_input(np.array([0.3 + v * k * dt]), dt if k else 0.0)
+    u = 0.3 + v * 199 * dt
+    X = np.array([[[1.0, 0.3, math.log(300.0), 0.0]]])
+    assert m.output(X, np.array([u]))[0, 0] == pytest.approx(-300 * (u - lag * v - 0.3), rel=1e-9)
+    with pytest.raises(ValueError, match="finite lag"):
+        ContactModel(dim=1, lag=math.nan)
+
+
 def test_make_model_errors_are_actionable():
     with pytest.raises(ValueError, match="unknown model"):
         predict.make("pf", model="nope")

@@ -161,6 +161,26 @@ def test_offline_cli_writes_the_run_it_prints(tmp_path):
     assert f"pf_contact {r['master']['predictors']['pf_contact']['full']['rmse']:.3f} N" in p.stdout
 
 
+def test_offline_cli_takes_model_parameter_files(tmp_path):
+    """--params: the file's parameters reach the run (the CLI's figures are those of the same run given
+    them in-process, and differ from the defaults'); a bad key is one line naming the valid ones, exit 2."""
+    from predict import defaults
+    from predict.replay import with_param_files
+    good, bad, out = tmp_path / "contact.toml", tmp_path / "bad.toml", tmp_path / "run.json"
+    good.write_text('model = "contact"\n[params]\nsigma = 0.4\nlag = 0.01\n')
+    bad.write_text('model = "contact"\nnosuch = 1\n')                 # hand-written: all at the top
+    cli = [sys.executable, "-m", "dashboards", "offline", "--seed", "2", "--duration", "1.5"]
+    p = subprocess.run(cli + ["--params", str(good), "--summary-json", str(out)], capture_output=True, text=True,
+                       timeout=120, env=ENV)
+    assert p.returncode == 0, p.stderr
+    rmse = lambda r: r["master"]["predictors"]["pf_contact"]["full"]["rmse"]
+    given = run_offline(OfflineConfig(seed=2, duration=1.5, model_params=with_param_files(defaults.MODELS, [good])))
+    assert rmse(json.loads(out.read_text())) == rmse(given) != rmse(run_offline(OfflineConfig(seed=2, duration=1.5)))
+    p = subprocess.run(cli + ["--params", str(bad)], capture_output=True, text=True, timeout=120, env=ENV)
+    assert p.returncode == 2 and p.stdout == ""
+    assert p.stderr.count("\n") == 1 and "unknown parameter nosuch for model 'contact'; valid:" in p.stderr
+
+
 def test_offline_cli_scores_a_range_of_seeds_in_either_loop(tmp_path):
     """--seeds N: each run's headline, then per predictor its ratio to hold-last over the seeds, the
     same numbers as the written runs; --loop closed puts the rendered force on the hand."""

@@ -1,6 +1,7 @@
 """Calibrate the master's contact-PF parameters on seeds >= 100 (never the evaluation seeds 0-9).
 
     python -m dashboards.runs.calibrate [--seeds 100 101] [--jobs 2]
+    python -m dashboards.runs.calibrate --grid lag=0,-0.01 --contact-only   # one parameter, the rest as frozen
 
 1. One offline lee2010 run per calibration seed captures the master's delayed force stream
    (sample time, arrival time, noisy value, true value, the contact PF's input u at sample
@@ -25,11 +26,10 @@ import numpy as np
 
 from predict import defaults
 
-#: The search space.
+#: The search space (--grid replaces it).  The contact parameters outside it stay at their frozen values
+#: (physics of the lee2010 task: a wall on x, friction/levels on y, z; q_c, q_b, lag, q_logk, f_max from
+#: earlier grids, docs/calibration.md).
 GRID = {"sigma": (0.5, 1.5), "k_max": (300.0, 600.0), "mu_max": (0.3, 1.0), "v_slip": (0.005, 0.02)}
-#: The fixed part: the calibrated contact parameters outside the grid (physics of the lee2010 task: a wall
-#: on x, friction/levels on y, z; q_c, q_b, lag, q_logk, f_max from earlier grids, docs/calibration.md).
-BASE = {k: v for k, v in defaults.CONTACT.items() if k not in GRID}
 #: Signal-only force models (pf, ekf, kf on `force`): (process-noise intensity q in N^2/s^3, velocity
 #: correlation time tau_v in s; None = constant velocity).
 FORCE_Q = ((10.0, None), (1e5, 0.005), (1e5, 0.01), (3e5, 0.005), (1e6, 0.003))
@@ -107,31 +107,56 @@ def _job(args):
     return replay(d, "pf", "contact", params)
 
 
+def _grid_arg(text: str) -> tuple:
+    """KEY=V1,V2,... -> (key, values): one contact parameter's candidates."""
+    from predict.models import model_parameters
+    key, sep, values = text.partition("=")
+    if not sep or key not in model_parameters("contact"):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected KEY=V1,V2,... with KEY one of "
+                                         f"{', '.join(model_parameters('contact'))}")
+    try:
+        return key, tuple(float(v) for v in values.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: the values must be numbers") from None
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m dashboards.runs.calibrate")
     ap.add_argument("--seeds", type=int, nargs="+", default=[100, 101, 102, 103])
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--grid", type=_grid_arg, action="append", metavar="KEY=V1,V2,...",
+                    help="search these contact parameters instead of the built-in grid (repeatable); the others "
+                         "stay at their frozen values (predict/defaults.py)")
+    ap.add_argument("--contact-only", action="store_true", help="skip the signal-only force and motion grids")
     a = ap.parse_args(argv)
     if min(a.seeds) < 100:
         ap.error("calibration seeds must be >= 100 (0-99 are for evaluation)")
+    grid = dict(a.grid) if a.grid else GRID
+    base = {k: v for k, v in defaults.CONTACT.items() if k not in grid}
     t0 = time.perf_counter()
     with ProcessPoolExecutor(a.jobs) as ex:
         streams = list(ex.map(capture, a.seeds))
         holds = [replay(d, "hold", "force", {}) for d in streams]
-        keys = list(GRID)
-        cands = [dict(BASE, **dict(zip(keys, v))) for v in itertools.product(*GRID.values())]
+        keys = list(grid)
+        cands = [dict(base, **dict(zip(keys, v))) for v in itertools.product(*grid.values())]
         jobs = [(d, c) for c in cands for d in streams]
         res = np.array(list(ex.map(_job, jobs))).reshape(len(cands), len(streams))
-        fj = [(d, k, q) for q in FORCE_Q for k in ("pf", "ekf", "kf") for d in streams]
-        fres = np.array(list(ex.map(_force_job, fj))).reshape(len(FORCE_Q), 3, len(streams)).mean(axis=2)
-        mres = list(ex.map(_motion_job, [(a.seeds[0], q) for q in MOTION_Q]))
+        if a.contact_only:
+            fres = mres = None
+        else:
+            fj = [(d, k, q) for q in FORCE_Q for k in ("pf", "ekf", "kf") for d in streams]
+            fres = np.array(list(ex.map(_force_job, fj))).reshape(len(FORCE_Q), 3, len(streams)).mean(axis=2)
+            mres = list(ex.map(_motion_job, [(a.seeds[0], q) for q in MOTION_Q]))
     print(f"seeds {a.seeds}; hold-last 3-D force RMSE {np.round(holds, 3).tolist()} N")
     order = np.argsort(res.mean(axis=1))
     for i in order:
         c = {k: cands[i][k] for k in keys}
         print(f"  {json.dumps(c)}  rmse {res[i].mean():.3f} N  ({res[i].mean() / np.mean(holds):.2f} x hold)")
     best = {k: cands[order[0]][k] for k in keys}
-    print("chosen:", json.dumps(dict(BASE, **best)))
+    print("chosen:", json.dumps(dict(base, **best)))
+    if fres is None:
+        print(f"wall {time.perf_counter() - t0:.0f} s")
+        return 0
     print("signal-only force models, 3-D RMSE (N), mean over seeds:")
     for q, row in zip(FORCE_Q, fres):
         print(f"  q={q[0]:g} tau_v={q[1]}: pf {row[0]:.3f}  ekf {row[1]:.3f}  kf {row[2]:.3f}")

@@ -77,7 +77,7 @@ def _noise_reading(sc, cfg: OfflineConfig):
                              f"an enabled Gamma law")
     specs = {k: dataclasses.replace(v, centred=False) for k, v in specs.items()}
     sc = dataclasses.replace(sc, noise_motion=specs["motion"], noise_force=specs["force"])
-    base = cfg.model_params or {"motion": defaults.MOTION, "force": defaults.FORCE, "contact": defaults.CONTACT}
+    base = cfg.model_params or defaults.MODELS
     law = {k: GammaNoise(v.shape, v.scale, centred=False) for k, v in specs.items()}
     params = {k: dict(v) for k, v in base.items()}
     if cfg.noise_reading == "paper":
@@ -94,6 +94,10 @@ def _noise_reading(sc, cfg: OfflineConfig):
 def check_config(cfg: OfflineConfig) -> None:
     """A bad scenario or netem spec as a UsageError (one line, exit 2) before any run or output."""
     runtime.checked(load_scenario, cfg.scenario)
+    if cfg.model_params:
+        from predict.models import make_model
+        for model, params in cfg.model_params.items():
+            runtime.checked(make_model, model, dim=3, **params)
     try:
         make_paths(preset=cfg.preset, up=cfg.up, down=cfg.down, both=cfg.both, shared=cfg.shared, seed=0)
     except (ValueError, KeyError) as exc:
@@ -198,6 +202,7 @@ EXAMPLES = """examples:
   python -m dashboards offline --bench 3     # the speed benchmark: first run, then warm runs (median)
   python -m dashboards offline --seed 200 --seeds 10 --loop closed   # fresh seeds 200-209, the demo's loop:
                                              # each run's headline, then the contact PF / hold-last ratios
+  python -m dashboards offline --seeds 5 --params contact.toml    # the same with your model parameters
 """
 
 
@@ -213,6 +218,9 @@ def parse_args(argv):
     p.add_argument("--up", help="netem spec master -> slave (overrides --preset), e.g. 'delay 20ms 2ms'")
     p.add_argument("--down", help="netem spec slave -> master (overrides --preset)")
     p.add_argument("--no-noise", action="store_true", help="turn the scenario's sensor noise off")
+    p.add_argument("--params", action="append", metavar="FILE.toml", default=None,
+                   help="model parameters from `python -m predict fit` or written by hand (repeatable; each "
+                        "file names its model), over the calibrated defaults, for both sides")
     p.add_argument("--calibrate", choices=("on", "off"), default="off",
                    help="both sides' predictors learn their parameters from the stream (predict/selfcal.py; "
                         "default off, as live: docs/predict.md#self-calibration)")
@@ -239,7 +247,7 @@ def _config(a, seed: int) -> OfflineConfig:
     master = {} if a.loop == "scenario" else {"closed_loop": a.loop == "closed"}
     return OfflineConfig(scenario=a.scenario, seed=seed, particles=a.particles, duration=a.duration,
                          preset=preset, up=a.up, down=a.down, noise=not a.no_noise,
-                         calibrate=a.calibrate == "on", master=master)
+                         calibrate=a.calibrate == "on", master=master, model_params=a.model_params)
 
 
 def _headline(r: dict) -> str:
@@ -266,6 +274,9 @@ def ratios_to_hold(runs) -> dict:
 def run_cli(argv=None) -> int:
     import statistics
     a = parse_args(argv)
+    from predict import defaults
+    from predict.replay import with_param_files
+    a.model_params = None if not a.params else runtime.checked(with_param_files, defaults.MODELS, a.params)
     cfg = _config(a, a.seed)
     check_config(cfg)
     r = run(cfg)

@@ -19,7 +19,8 @@ class ContactModel(Model):
     one-sided hinge f = -side * min(k eps softplus(side (u_eff - c) / eps), f_max) whose sign is fixed
     (a wall pushes, never pulls); side = 0: a level b plus, on friction axes, Coulomb friction
     -mu |f_n| tanh(v / v_slip) (mu in the log-k slot, f_n the normal force of the hinge axis, v the
-    velocity of u along the axis).  u_eff = u - lag * v (the remote tip follows u with a lag).
+    velocity of u along the axis).  u_eff = u - lag * v: the remote tip follows u with a lag, or leads it
+    (lag < 0: an impedance controller's damping on the command's velocity pushes ahead of its position).
     A learned side is committed after `commit_n` consecutive clear samples of one sign and never
     changes after that (no flips on release transients).  See docs/predict.md.
 
@@ -43,8 +44,8 @@ class ContactModel(Model):
         self.q = np.array([q_c, q_logk, q_b], dtype=float)
         if np.any(self.q < 0) or q_mu < 0:
             raise ValueError("q_c, q_logk, q_b, q_mu must be >= 0")
-        if not (v_slip > 0 and lag >= 0 and mu_max >= 0 and commit_n >= 1):
-            raise ValueError("need v_slip > 0, lag >= 0, mu_max >= 0, commit_n >= 1")
+        if not (v_slip > 0 and math.isfinite(lag) and mu_max >= 0 and commit_n >= 1):
+            raise ValueError("need v_slip > 0, a finite lag, mu_max >= 0, commit_n >= 1")
         self.flip_rate, self.c_range, self.b0, self.eps = float(flip_rate), float(c_range), float(b0), float(eps)
         self.logk_range = (math.log(k_min), math.log(k_max))
         self.bin_size = np.asarray(bin_size, dtype=float)
