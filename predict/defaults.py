@@ -11,9 +11,10 @@ from __future__ import annotations
 FORCE: dict = {"side": (-1, 0, 0), "q": 1e6, "tau_v": 0.003}
 
 #: The master's input-aware contact PF (pf_contact): a learned wall side on x, levels and friction on
-#: y, z; ``k_max`` and ``sigma`` come from the calibration grid, the rest are the fixed physics of the task.
+#: y, z; ``k_max``, ``sigma`` and ``lag`` come from the calibration grid (the lag is a 15 ms lead: the
+#: slave's impedance damps on the command's velocity), the rest are the fixed physics of the task.
 CONTACT: dict = {"side": (float("nan"), 0, 0), "f_max": 8.0, "k_min": 100.0, "k_max": 600.0, "q_c": 1e-6,
-                 "q_logk": 0.03, "q_b": 1.0, "lag": 0.0, "sigma": 1.5}
+                 "q_logk": 0.03, "q_b": 1.0, "lag": -0.015, "sigma": 1.5}
 
 #: The slave's motion predictors, and the master's replica of the slave's command (which must use the
 #: very same ones): white acceleration q (m^2/s^3) on a velocity that forgets itself over tau_v (s), so

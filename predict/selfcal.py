@@ -31,8 +31,9 @@ FIRST_FIT = 25
 REPLAY_DYNAMICS = 500
 #: the first guess where a model's constructor defaults are far from any task: the contact PF's
 #: calibrated walk rates (its scene parts -- side, stiffness range, cap, noise -- are refitted at the
-#: first contact)
-FIRST_GUESS = {"contact": {k: v for k, v in defaults.CONTACT.items() if k != "side"}}   # side: any dim
+#: first contact; the input lag is not fitted and lee2010's lead is its slave's controller, so it
+#: starts at the model's 0: on the contact families, which have none, -15 ms gave 0.16-0.69 x hold-last)
+FIRST_GUESS = {"contact": {k: v for k, v in defaults.CONTACT.items() if k not in ("side", "lag")}}   # side: any dim
 #: the parameters each model's fit provides
 FITTED = {"motion": ("q", "tau_v", "sigma", "obs_noise"), "force": ("q", "tau_v", "sigma", "obs_noise", "side"),
           "contact": ("side", "sigma", "k_min", "k_max", "f_max", "eps", "q_c", "q_b")}
