@@ -1,14 +1,20 @@
 """Prediction error metrics: MSE (unit^2), RMSE, MAE; rows are samples, dim>1 uses the row's Euclidean norm."""
 from __future__ import annotations
 
+import bisect
+import collections
+
 import numpy as np
+
+
+#: median |difference| of consecutive samples of white Gaussian noise, in noise sds: 0.6745 sqrt 2
+MAD_DIFF = 0.6745 * 2 ** 0.5
 
 
 def diff_noise_sd(abs_diffs, pooled: bool = False):
     """The sensor noise's sd from |differences| of consecutive samples (rows): their median / (0.6745 sqrt 2),
     a MAD that the signal's own steps barely move. Per column (an array), or one float over all with
-    ``pooled``. The median is one np.partition: the RLS baseline calls this on every sample, where
-    np.median's wrapper was most of its cost."""
+    ``pooled``. The median is one np.partition (np.median's wrapper cost more than the median)."""
     a = np.asarray(abs_diffs, dtype=float)
     a = a.reshape(-1, 1) if pooled else a.reshape(a.shape[0], -1)
     n, h = a.shape[0], a.shape[0] // 2
@@ -17,8 +23,34 @@ def diff_noise_sd(abs_diffs, pooled: bool = False):
     else:
         p = np.partition(a, (h - 1, h), axis=0)
         med = (p[h - 1] + p[h]) / 2
-    sd = med / (0.6745 * np.sqrt(2))
+    sd = med / MAD_DIFF
     return float(sd[0]) if pooled else sd
+
+
+class WindowNoiseSd:
+    """diff_noise_sd over the newest ``window`` |differences| per column, kept up to date one row at a time:
+    each column's window is a sorted list (bisect), so a row costs O(window) memory moves instead of a
+    partition. The RLS baseline needs the estimate at every sample of a 1 kHz loop."""
+
+    def __init__(self, columns: int, window: int):
+        self.window = int(window)
+        self._ring = [collections.deque() for _ in range(columns)]
+        self._sorted = [[] for _ in range(columns)]
+
+    def __len__(self) -> int:
+        return len(self._ring[0])
+
+    def add(self, abs_diffs) -> None:
+        for ring, srt, d in zip(self._ring, self._sorted, abs_diffs):
+            if len(ring) == self.window:
+                del srt[bisect.bisect_left(srt, ring.popleft())]
+            ring.append(d)
+            bisect.insort(srt, d)
+
+    def sd(self) -> list:
+        """Per column (Python floats), the same numbers as diff_noise_sd of the window's rows."""
+        n, h = len(self), len(self) // 2
+        return [(s[h] if n % 2 else (s[h - 1] + s[h]) / 2) / MAD_DIFF for s in self._sorted]
 
 
 def errors(pred, truth) -> dict:

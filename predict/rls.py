@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from .base import Predictor
-from .metrics import diff_noise_sd
+from .metrics import WindowNoiseSd
 
 
 #: Diffs before the noise sd is first estimated.
@@ -38,8 +38,7 @@ class HingeRLS(Predictor):
         self._contact_sign = np.zeros(d)                    # running sum of contact forces' signs
         self._level = np.zeros(d)
         self._peak = np.zeros(d)
-        self._diffs = np.empty((self.noise_window, d))     # ring of |y_k - y_k-1|, for the noise sd
-        self._n_diffs = 0
+        self._diffs = WindowNoiseSd(d, self.noise_window)  # |y_k - y_k-1|, for the noise sd
         self._last_y = None
 
     def _observe_checked(self, t, y, u, arrival=None) -> bool:
@@ -52,13 +51,11 @@ class HingeRLS(Predictor):
         self._last_u = u
         self._counts["observed"] += 1
         if self._last_y is not None:
-            self._diffs[self._n_diffs % self.noise_window] = np.abs(y - self._last_y)
-            self._n_diffs += 1
+            self._diffs.add(np.abs(y - self._last_y).tolist())
         else:
             self._level = y.copy()                      # the free-space level starts at the first sample
         self._last_y = y.copy()
-        n = min(self._n_diffs, self.noise_window)
-        sigma = diff_noise_sd(self._diffs[:n]).tolist() if n >= NOISE_MIN else None
+        sigma = self._diffs.sd() if len(self._diffs) >= NOISE_MIN else None
         for a, (ya, ua) in enumerate(zip(y.tolist(), u.tolist())):     # Python floats: 3 axes, no numpy calls
             if sigma is not None and abs(ya) > 6 * sigma[a]:
                 self._rls(a, ua, ya)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from predict.evaluation import PAPER_WINDOW, StreamEvaluator
-from predict.metrics import errors
+from predict.metrics import WindowNoiseSd, diff_noise_sd, errors
 
 
 def _run(keep=8192, seed=0):
@@ -74,3 +74,20 @@ def test_a_truth_newer_than_the_last_tick_is_scored_at_the_next():
     ev.add_predictions(0.001, {"a": [2.0]})
     s = ev.scores()["a"]["full"]
     assert s["n"] == 1 and s["mae"] == pytest.approx(0.0)     # interpolated 1.0 at 0.5 ms
+
+
+@pytest.mark.parametrize("window", [7, 8])
+def test_window_noise_sd_is_the_batch_estimate_of_the_newest_rows(window):
+    """Row by row, the running estimate equals diff_noise_sd of the newest `window` rows exactly (odd and
+    even windows, ties from a quantised sensor included), and a Gaussian's comes out near its sd."""
+    rng = np.random.default_rng(3)
+    rows = np.abs(np.round(rng.normal(0, 1, (60, 2)), 1))
+    w = WindowNoiseSd(2, window)
+    for i, r in enumerate(rows):
+        w.add(r.tolist())
+        assert w.sd() == diff_noise_sd(rows[max(0, i + 1 - window): i + 1]).tolist()
+    big = WindowNoiseSd(1, 4000)
+    x = rng.normal(0, 0.3, 4001)
+    for d in np.abs(np.diff(x)):
+        big.add([d])
+    assert big.sd()[0] == pytest.approx(0.3, rel=0.05)    # the median's se at n = 4000 is ~2 %
