@@ -41,6 +41,7 @@ import numpy as np
 from numba import njit
 
 from predict.evaluation import StreamEvaluator
+from netem.link.pacing import periods_since
 from netem.link.stats import duration_stats as _stats
 from master.device import DeviceMap, HapticDevice
 from master.operator import Operator
@@ -594,8 +595,8 @@ class MasterCore:
         if self.closed_loop:          # the force the device applied since the last tick has moved the hand
             intended, tremor = self.operator.intent(t_run)
             self.intent = intended + tremor
-            # a late live tick: the device held its force over the ticks it missed (at most 50 ms of them)
-            steps = 1 if self._last_tick is None else min(50, max(1, round((now - self._last_tick) / self.cfg.dt)))
+            # a late live tick: the device held its force over the ticks it missed
+            steps = periods_since(self._last_tick, now, self.cfg.dt)
             self._last_tick = now
             hand = self.operator.step(t_run, self.cfg.dt, self.rendered, intent=(intended, tremor), steps=steps)
             self.hand_deviation = hand[:3] - self.intent[:3]

@@ -119,8 +119,10 @@ def run(argv=None) -> int:
             safe_stops_logged = core.safe_stops
             log.info("safe stop #%d: %.0f ms without motion", safe_stops_logged,
                      core.safe_stop_latency[-1] * 1e3)
-        if link.streaming(now_ns, hold_ns) and link.send(Kind.FORCE, f_sent, sample_time_ns=now_ns, truth=f_true):
-            sent += 1                  # only to a live peer: none after its BYE or a hold timeout of silence
+        if link.streaming(now_ns, hold_ns):     # only to a live peer: none after its BYE or a hold timeout of silence
+            for t, f_late, f_late_true in core.missed_samples:     # a late tick's catch-up: the sensor sampled on
+                sent += link.send(Kind.FORCE, f_late, sample_time_ns=round(t * 1e9), truth=f_late_true)
+            sent += link.send(Kind.FORCE, f_sent, sample_time_ns=now_ns, truth=f_true)
         if core.origin is None:        # no master yet: nothing to record (the recorder's t0 is
             return False               # its first sample, which should be the master's start)
         publish(tel, now, core, state, f_true, f_sent)

@@ -6,7 +6,7 @@ driver (dashboards/runs/offline.py, simulated time).
 
 Each tick: every predictor estimates the master's *current* pose from the
 delayed samples; the one in charge is the arm's target; the world steps one
-dt; the tip's contact force is the sample sent back (plus sensor noise, as in
+dt (or every dt a late live tick missed); the tip's contact force is the sample sent back (plus sensor noise, as in
 the paper). Safety: predictions are not extrapolated more than
 ``max_horizon`` past the newest sample (hold instead), and when no motion has
 arrived for ``hold_timeout`` the arm safe-stops: its target freezes at the
@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from predict.evaluation import StreamEvaluator
+from netem.link.pacing import periods_since
 from netem.link.stats import duration_stats as _stats
 from predict.bank import finite as _finite
 from predict.bank import PredictorBank, component_seed, standard_specs, with_predictor as _with
@@ -166,6 +167,10 @@ class SlaveCore:
         self.contact_ticks = 0
         self.max_force = 0.0
         self.last_predictions: dict[str, np.ndarray] = {}
+        self._last_tick: float | None = None
+        self._last_target = None
+        self.missed_samples: list = []          # (t, force_sent, force_true) of the periods a late tick caught up
+        self.late_periods = 0
 
     # -- inputs -------------------------------------------------------------
     def on_motion(self, sample_time: float, arrival: float, values, truth=None) -> bool:
@@ -200,9 +205,23 @@ class SlaveCore:
 
     # -- the tick -----------------------------------------------------------
     def tick(self, now: float):
-        """Advance one dt at slave time ``now``; returns (force_sent, force_true, world_state)."""
+        """Advance to slave time ``now``; returns (force_sent, force_true, world_state) at ``now``.
+
+        On time that is one dt. A late live tick steps the world once for every period it missed too,
+        the arm following the command interpolated from the last tick's: a real arm and its sensor do
+        not stop while the controller's process is late, and the force they give must not depend on
+        the host's load. Those periods' force samples, ``(t, sent, true)``, are in ``missed_samples``
+        for the shell to send first."""
         self._velocity = None
-        target = self._target(now)
+        target = np.asarray(self._target(now), dtype=float)
+        steps = periods_since(self._last_tick, now, self.cfg.dt)
+        self.missed_samples = []
+        for i in range(1, steps):
+            w = i / steps
+            self.world.step(self._last_target + w * (target - self._last_target), target_velocity=self._velocity)
+            self.missed_samples.append((self._last_tick + w * (now - self._last_tick), *self._sense()))
+        self.late_periods += steps - 1
+        self._last_tick, self._last_target = now, target
         self.state = self.world.step(target, target_velocity=self._velocity)
         self.targets_clamped += bool(self.state.target_clamped)
         tip = np.asarray(self.state.tip, dtype=float)
@@ -213,13 +232,18 @@ class SlaveCore:
                 self._settling = False
                 self.stop_settle.append(now - self._stopped_at)
         self._prev_tip = tip
-        f_true = np.asarray(self.state.force, dtype=float)
-        self.contact_ticks += bool(self.state.in_contact)
+        return (*self._sense(), self.state)
+
+    def _sense(self):
+        """(force_sent, force_true) after a world step: the sensor's reading (plus its noise) and the truth."""
+        state = self.world.state
+        f_true = np.asarray(state.force, dtype=float)
+        self.contact_ticks += bool(state.in_contact)
         self.max_force = max(self.max_force, math.hypot(*f_true))
         f_sent = f_true
         if self.cfg.force_noise is not None:
             f_sent = f_true + self._force_noise.next()
-        return f_sent, f_true, self.state
+        return f_sent, f_true
 
     def _target(self, now: float):
         last = self.bank.last_sample_time
@@ -297,5 +321,6 @@ class SlaveCore:
                     "tracking": self.tracking.summary()},
             "pf": pf,
             "contact": {"ticks": self.contact_ticks, "max_force_n": self.max_force},
+            "late_periods": self.late_periods,
         }
 

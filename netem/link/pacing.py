@@ -35,6 +35,19 @@ def sleep_until(deadline_ns: int, spin_ns: int = 200_000, clock=time.monotonic_n
     return now
 
 
+#: The most periods a late tick catches up on (50 ms): a longer gap is a stopped process, not a late one.
+MAX_CATCH_UP = 50
+
+
+def periods_since(last: float | None, now: float, dt: float) -> int:
+    """How many periods of ``dt`` a tick at ``now`` covers since the one at ``last`` (s): 1 on time,
+    more after an overrun (at most MAX_CATCH_UP), 1 for the first tick. A simulated device or arm
+    steps its physics this many times, so its dynamics keep real time when the process runs late."""
+    if last is None:
+        return 1
+    return min(MAX_CATCH_UP, max(1, round((now - last) / dt)))
+
+
 class LoopStats:
     """Period error (lateness of each tick against its deadline) in a bounded ring."""
 
