@@ -47,7 +47,7 @@ def test_live_run_delivers_the_streams_through_the_proxy(live):
     # no loss configured: every datagram the proxy saw was forwarded, no sequence gaps
     assert netem["up"]["lost"] == 0 and netem["down"]["lost"] == 0
     # force: every datagram sent arrived (no sequence gaps above), and the stream ran at ~1 kHz for
-    # the master's 5 s (less the start-up round trip; ticks the slave skipped on overruns are not sent)
+    # the master's 5 s (less the start-up round trip; a late slave tick sends the periods it missed too)
     expected = 1000 * master["duration_s"] - 2 * slave["delay_ms"]["mean"]
     assert master["samples"]["received"] >= 0.9 * expected
     assert master["samples"]["lost"] <= 0.01 * master["samples"]["received"]
@@ -99,6 +99,26 @@ def test_live_run_agrees_with_offline(live, offline):
         got = get(live["metrics"])
         lo, hi = ref.min() * 0.6, ref.max() * 1.6
         assert lo <= got <= hi, f"{key}: live {got:.4g} outside offline [{ref.min():.4g}, {ref.max():.4g}] ±60 %"
+
+
+@pytest.mark.slow
+def test_demo_on_several_seeds_tabulates_each_and_their_mean(tmp_path):
+    """--seeds 2: two demos on consecutive seeds, each with its own run directory, and demos.md whose
+    mean row is the mean of the runs' own pf_contact / hold-last."""
+    from dashboards.viz.report import hold_ratios
+    p = subprocess.run([sys.executable, "-m", "dashboards", "demo", "--out", str(tmp_path), "--no-record",
+                        "--seed", "7", "--seeds", "2", "--duration", "1.5"],
+                       capture_output=True, text=True, timeout=2 * DEMO_TIMEOUT, env=ENV)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    (out,) = tmp_path.iterdir()
+    runs = json.loads((out / "demos.json").read_text())
+    assert [r["seed"] for r in runs] == [7, 8]
+    assert sorted(d.name for d in out.iterdir() if d.is_dir()) == sorted(r["run"] for r in runs)
+    for r in runs:
+        assert json.loads((out / r["run"] / "metrics.json").read_text())["master"] == r["master"]
+    mean = sum(hold_ratios(r["master"])["pf_contact"] for r in runs) / 2
+    md = (out / "demos.md").read_text()
+    assert f"| **mean** | **{mean:.3g}** |" in md and md.count("\n| 7 |") == md.count("\n| 8 |") == 1
 
 
 @pytest.mark.slow

@@ -6,6 +6,10 @@ stops them cleanly (SIGINT, then SIGTERM, then SIGKILL after bounded waits),
 and writes ``<out>/<stamp>/`` with ``session.rrd``, ``metrics.json``,
 ``summary.md`` and each process's summary and log. Ports are free ephemeral
 ports on 127.0.0.1; Zenoh runs peer to peer with the recorder listening.
+
+``--seeds N`` runs N such demos on consecutive seeds into ``<out>/demos-<stamp>/`` and ends with
+``demos.md``: each predictor against hold-last per seed and the mean, the live figure the docs quote
+(live runs of one seed spread widely, so one demo says little).
 """
 from __future__ import annotations
 
@@ -22,7 +26,7 @@ from pathlib import Path
 from dashboards.runs.processes import Proc
 from netem.addresses import free_port
 from netem.link import runtime
-from dashboards.viz.report import run_markdown
+from dashboards.viz.report import hold_ratios, run_markdown, seeds_markdown
 
 STARTUP_TIMEOUT_S = 30.0
 
@@ -41,6 +45,9 @@ def parse_args(argv):
     p.add_argument("--master-predictor", default="pf_contact", choices=["pf_contact", "pf", "kf", "ekf", "hold"])
     p.add_argument("--particles", type=runtime.particles_arg, default=200)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seeds", type=runtime.positive_int, default=1, metavar="N",
+                   help="run N demos, on seeds SEED ... SEED+N-1, one after another, and end with a table of "
+                        "each predictor against hold-last per seed and their mean (written to demos.md)")
     p.add_argument("--calibrate", choices=("on", "off"), default="off",
                    help="master and slave predictors learn their parameters from the stream (default off)")
     p.add_argument("--no-record", action="store_true", help="skip the Zenoh recorder and the .rrd")
@@ -68,13 +75,42 @@ def check_inputs(args) -> None:
 def run(argv=None) -> int:
     args = parse_args(argv)
     check_inputs(args)
-    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    out = Path(args.out) / stamp
-    n = 1
+    if args.seeds == 1:
+        return 0 if run_one(args) is not None else 1
+    out = _new_dir(Path(args.out), "demos-")
+    results = []
+    for seed in range(args.seed, args.seed + args.seeds):
+        result = run_one(argparse.Namespace(**{**vars(args), "seed": seed, "out": str(out)}), quiet=True)
+        if result is None:
+            print(f"error: the demo of seed {seed} failed (its logs are in {out}); stopping", file=sys.stderr)
+            return 1
+        results.append(result)
+        r = hold_ratios(result["master"])
+        print(f"seed {seed}: " + ", ".join(f"{n} {v:.3f}" for n, v in r.items() if n != "hold")
+              + " × hold-last (force)", flush=True)
+    md = f"# telepredict demos: {args.scenario}, seeds {args.seed}–{args.seed + args.seeds - 1}\n\n" \
+         + seeds_markdown(results) + "\n"
+    (out / "demos.md").write_text(md)
+    runtime.write_json(str(out / "demos.json"), [{k: r[k] for k in ("run", "seed", "master", "slave")}
+                                                 for r in results])
+    print(md)
+    return 0
+
+
+def _new_dir(parent: Path, prefix: str = "") -> Path:
+    """parent/<prefix><stamp>, made (with -2, -3 ... when two runs start in the same second)."""
+    stamp = prefix + _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    out, n = parent / stamp, 1
     while out.exists():
         n += 1
-        out = Path(args.out) / f"{stamp}-{n}"
+        out = parent / f"{stamp}-{n}"
     out.mkdir(parents=True)
+    return out
+
+
+def run_one(args, quiet: bool = False) -> dict | None:
+    """One demo on ``args.seed``: its result (what metrics.json holds), or None when it failed."""
+    out = _new_dir(Path(args.out))
     run_id = out.name
     zenoh_ep = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
     env = dict(os.environ, TELEPREDICT_RUN=run_id, TELEPREDICT_ZENOH_CONNECT=zenoh_ep, CI=os.environ.get("CI", "1"),
@@ -85,7 +121,7 @@ def run(argv=None) -> int:
               "--run", run_id, "--clock-sync", args.clock_sync, "--calibrate", args.calibrate,
               *(["--realtime"] if args.realtime else [])]
     procs: list[Proc] = []
-    print(f"telepredict demo → {out}", flush=True)
+    print(f"telepredict demo (seed {args.seed}) → {out}", flush=True)
     try:
         if not args.no_record:
             rec = Proc("recorder", [py, "-m", "dashboards", "record", "--out", str(out / "session.rrd"),
@@ -112,7 +148,8 @@ def run(argv=None) -> int:
             master_argv += ["--duration", str(args.duration)]
         master = Proc("master", master_argv, out, env)
         procs.append(master)
-        print("running: recorder, slave, netem proxy, master (logs in the run directory) …", flush=True)
+        if not quiet:
+            print("running: recorder, slave, netem proxy, master (logs in the run directory) …", flush=True)
         budget = (args.duration or 60.0) + STARTUP_TIMEOUT_S + 30.0
         try:
             master.p.wait(budget)
@@ -125,22 +162,22 @@ def run(argv=None) -> int:
         for p in reversed(procs):
             p.shutdown(grace=3.0)
         print(f"error: {exc}", file=sys.stderr)
-        return 1
+        return None
     finally:
         for name in ("slave", "netem", "recorder"):
             for p in procs:
                 if p.name == name:
                     p.shutdown()
-    return _finish(out, run_id, args)
+    return _finish(out, run_id, args, quiet)
 
 
-def _finish(out: Path, run_id: str, args) -> int:
+def _finish(out: Path, run_id: str, args, quiet: bool) -> dict | None:
     try:
         master = json.loads((out / "master.json").read_text())
         slave = json.loads((out / "slave.json").read_text())
     except (OSError, ValueError) as exc:
         print(f"error: a process summary is missing or unreadable ({exc}); see the logs in {out}", file=sys.stderr)
-        return 1
+        return None
     netem_stats = {}
     if (out / "netem.json").exists():
         netem_stats = json.loads((out / "netem.json").read_text())
@@ -160,8 +197,9 @@ def _finish(out: Path, run_id: str, args) -> int:
         except Exception as exc:  # a missing viewer/driver must not lose the run
             md += f"Snapshot skipped: {exc}\n"
     (out / "summary.md").write_text(md)
-    print(md)
-    return 0
+    if not quiet:
+        print(md)
+    return result
 
 
 def main(argv=None) -> int:

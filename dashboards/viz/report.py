@@ -17,15 +17,46 @@ def predictor_table(summary: dict, stream: str) -> str:
     rows = [f"| {stream} predictor | full RMSE ({unit}) | full MAE ({unit}) | full MSE ({unit}²) "
             f"| one-step RMSE ({unit}) | 3.0–3.5 s RMSE ({unit}) | vs hold (full RMSE) |",
             "|---|---|---|---|---|---|---|"]
-    preds = summary.get("predictors", {})
-    hold = (preds.get("hold", {}).get("full") or {}).get("rmse")
-    for name, e in preds.items():
+    ratios = hold_ratios(summary)
+    for name, e in summary.get("predictors", {}).items():
         full, one, win = e.get("full", {}), e.get("one_step", {}), e.get("window", {})
-        ratio = "–" if not hold or full.get("rmse") is None else f"{full['rmse'] / hold:.2f}×"
+        ratio = f"{ratios[name]:.2f}×" if name in ratios else "–"
         rows.append(f"| {name} | {_fmt(full.get('rmse'), k)} | {_fmt(full.get('mae'), k)} "
                     f"| {_fmt(full.get('mse'), k, square=True)} | {_fmt(one.get('rmse'), k)} "
                     f"| {_fmt(win.get('rmse'), k)} | {ratio} |")
     return "\n".join(rows)
+
+
+def hold_ratios(summary: dict) -> dict:
+    """{predictor: full-delay RMSE / hold-last's} of one stream's summary (the figure the docs quote)."""
+    preds = summary.get("predictors", {})
+    hold = (preds.get("hold", {}).get("full") or {}).get("rmse")
+    return {name: e["full"]["rmse"] / hold for name, e in preds.items()
+            if hold and (e.get("full") or {}).get("rmse") is not None}
+
+
+def seeds_markdown(results: list) -> str:
+    """Demos on several seeds: each force and motion predictor against hold-last per seed, their mean,
+    and what the loops did (overruns; the slave's periods caught up after late ticks)."""
+    force = [hold_ratios(r["master"]) for r in results]
+    motion = [hold_ratios(r["slave"]) for r in results]
+    fnames = [n for n in force[0] if n != "hold"]
+    mnames = [n for n in motion[0] if n != "hold"]
+    head = ("| seed | " + " | ".join(f"{n} (force)" for n in fnames) + " | "
+            + " | ".join(f"{n} (motion)" for n in mnames) + " | overruns master / slave | slave late periods |")
+    lines = ["Full-delay RMSE / hold-last's, per seed.", "", head, "|---" * (len(fnames) + len(mnames) + 3) + "|"]
+    for r, f, m in zip(results, force, motion):
+        loops = [str(r[side].get("loop", {}).get("overruns", "–")) for side in ("master", "slave")]
+        lines.append(f"| {r['seed']} | " + " | ".join(_fmt(f.get(n)) for n in fnames) + " | "
+                     + " | ".join(_fmt(m.get(n)) for n in mnames) + f" | {' / '.join(loops)} "
+                     f"| {r['slave'].get('late_periods', '–')} |")
+
+    def mean(rows, n):
+        v = [x[n] for x in rows if n in x]
+        return sum(v) / len(v) if v else None
+    lines.append("| **mean** | " + " | ".join(f"**{_fmt(mean(force, n))}**" for n in fnames) + " | "
+                 + " | ".join(_fmt(mean(motion, n)) for n in mnames) + " | | |")
+    return "\n".join(lines)
 
 
 def _or_dash(v) -> str:
