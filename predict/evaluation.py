@@ -8,10 +8,14 @@ estimate *for that sample's own time made before the sample was observed* —
 the paper's one-step prediction x̂(k−n+1|k−n), scored exactly at its target
 time, with no interpolation.
 
-A truth is scored against the full-delay estimates as soon as it arrives: the
-estimates of the two ticks around its sample time, from a ring of the newest
-``keep`` ticks, are interpolated linearly (the ticks are dense, the truth may be
-50 Hz). Only running sums are kept — per predictor and column group: n, Σe²,
+A truth is scored against the full-delay estimates as soon as it arrives: those
+of the newest tick at or before its sample time, from a ring of the newest
+``keep`` ticks, i.e. what the receiver was rendering or commanding at that
+moment. Causal on purpose: interpolating towards the next tick, as before
+2026-12-21, handed every predictor samples that arrived after the truth's time,
+and live, where ticks are late or skipped, it flattered hold-last most (its
+force RMSE 7 % low on a lee2010 demo, docs/predict.md). On a run whose truths
+fall on its ticks (every offline run) the two rules agree exactly. Only running sums are kept — per predictor and column group: n, Σe²,
 Σ|e| — in total, in the paper's window, and in bins of ``bin_s`` seconds over the
 first ``bin_span_s`` seconds (with each bin's mean delay, to find a run's own
 largest-delay window). Memory does not grow with the run. With ``record=True``
@@ -148,7 +152,7 @@ class StreamEvaluator:
 
     # ------------------------------------------------------------------ scoring
     def _score_full(self, t: float, truth: np.ndarray) -> None:
-        row = self._interpolate(t)
+        row = self._estimate_at(t)
         if row is None:
             self.unscored += 1
             return
@@ -161,8 +165,8 @@ class StreamEvaluator:
         if b is not None:
             self._accumulate(self._bins[b], row, truth)
 
-    def _interpolate(self, t: float) -> np.ndarray | None:
-        """The estimates at ``t``, linear between the ticks around it; None outside the ring."""
+    def _estimate_at(self, t: float) -> np.ndarray | None:
+        """The estimates in force at ``t``: the newest tick's at or before it; None outside the ring."""
         n = min(self._ticks, self.keep)
         if n == 0:
             return None
@@ -171,19 +175,13 @@ class StreamEvaluator:
         if t < rt[first % self.keep]:
             return None
         lo, hi = first, self._ticks - 1                    # rt is increasing in logical order
-        while lo < hi:                                     # first logical index with time >= t
-            mid = (lo + hi) // 2
-            if rt[mid % self.keep] < t:
-                lo = mid + 1
+        while lo < hi:                                     # last logical index with time <= t
+            mid = (lo + hi + 1) // 2
+            if rt[mid % self.keep] <= t:
+                lo = mid
             else:
-                hi = mid
-        j = lo % self.keep
-        tj = rt[j]
-        if tj == t or lo == first:
-            return self._ring_v[j]
-        i = (lo - 1) % self.keep
-        w = (t - rt[i]) / (tj - rt[i])
-        return self._ring_v[i] + w * (self._ring_v[j] - self._ring_v[i])
+                hi = mid - 1
+        return self._ring_v[lo % self.keep]
 
     def _accumulate(self, acc: np.ndarray, est: np.ndarray, truth: np.ndarray) -> None:
         """Add one sample's errors to ``acc`` (predictors × groups × [n, Σe², Σ|e|])."""

@@ -35,7 +35,7 @@ def test_online_scores_equal_the_brute_force_ones():
     ev, ticks, (pa, pb), tt, tv, one = _run()
     sc = ev.scores()
     for name, pred, off in (("a", pa, 0.2), ("b", pb, -0.3)):
-        est = np.column_stack([np.interp(tt, ticks, pred[:, j]) for j in range(2)])
+        est = pred[np.searchsorted(ticks, tt, side="right") - 1]     # the newest tick at or before each truth
         want = errors(est, tv)
         got = sc[name]["full"]
         assert got["n"] == want["n"] == len(tt)
@@ -67,13 +67,27 @@ def test_memory_is_bounded_by_the_ring_and_old_truths_are_counted():
 
 
 def test_a_truth_newer_than_the_last_tick_is_scored_at_the_next():
+    """Delay under one tick: the truth waits for the tick at its own time, if one comes."""
     ev = StreamEvaluator(["a"], dim=1, origin=0.0)
     ev.add_predictions(0.0, {"a": [0.0]})
-    ev.add_truth(0.0005, [1.0])               # delay under one tick
+    ev.add_truth(0.001, [2.0])                # arrives before the tick at 1 ms has predicted
     assert ev.scores()["a"]["full"]["n"] == 0
     ev.add_predictions(0.001, {"a": [2.0]})
     s = ev.scores()["a"]["full"]
-    assert s["n"] == 1 and s["mae"] == pytest.approx(0.0)     # interpolated 1.0 at 0.5 ms
+    assert s["n"] == 1 and s["mae"] == pytest.approx(0.0)
+
+
+def test_a_truth_is_scored_against_the_estimate_in_force_at_its_time():
+    """Between ticks, and across ticks a late loop skipped, the estimate is the newest tick's at or before
+    the truth's time (what the receiver was using then), never one made after it."""
+    ev = StreamEvaluator(["a"], dim=1, origin=0.0)
+    for t, v in ((0.000, 0.0), (0.001, 1.0), (0.005, 9.0)):     # ticks 2-4 ms were skipped
+        ev.add_predictions(t, {"a": [v]})
+    for t in (0.0015, 0.003, 0.0049):
+        ev.add_truth(t, [1.0])                                  # all in force from the 1 ms tick: error 0
+    ev.add_truth(0.005, [8.0])                                  # the 5 ms tick's own: error 1
+    s = ev.scores()["a"]["full"]
+    assert s["n"] == 4 and s["mae"] == pytest.approx(0.25) and s["mse"] == pytest.approx(0.25)
 
 
 @pytest.mark.parametrize("window", [7, 8])

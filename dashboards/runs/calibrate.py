@@ -9,7 +9,7 @@
    predictors (the operator model takes no force feedback), so it is captured once.
 2. Every candidate of a small grid is replayed on the captured streams exactly as the
    master core runs it (observe at arrival, predict at every tick with the current u),
-   scored like predict/evaluation.py (ticks interpolated at the truth's sample times,
+   scored like predict/evaluation.py (each truth against the newest tick at or before it,
    3-D RMSE over the whole run), and the grid point with the lowest mean RMSE is printed.
 Bounded: 16 grid points x 4 seeds, ~4 min on 2 cores (2 seeds cannot tell the top points apart).  The chosen values are frozen by
 hand into predict/defaults.py (docs/calibration.md).
@@ -97,9 +97,9 @@ def replay(d: dict, kind: str, model: str, params: dict, seed: int = 0, particle
         if p.last_sample_time is not None:
             P[i] = p.predict(now, u=tu[i] if use_u else None)
     ok = np.isfinite(P[:, 0])
-    Pi = np.column_stack([np.interp(d["ts"], tt[ok], P[ok, a]) for a in range(3)])
-    m = d["ts"] >= tt[ok][0]
-    return float(np.sqrt(np.mean(np.sum((Pi[m] - d["truth"][m]) ** 2, axis=1))))
+    i = np.searchsorted(tt[ok], d["ts"], side="right") - 1      # the newest tick at or before each truth
+    m = i >= 0
+    return float(np.sqrt(np.mean(np.sum((P[ok][i[m]] - d["truth"][m]) ** 2, axis=1))))
 
 
 def _job(args):
