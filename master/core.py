@@ -79,11 +79,11 @@ class PositionHistory:
         self.t.append(float(t))
         self.v.append(np.asarray(value, dtype=float).reshape(self.dim).tolist())
 
-    def at(self, t: float) -> np.ndarray:
-        """Linear interpolation at ``t``, clamped to the oldest/newest entry (zeros while empty)."""
+    def at(self, t: float) -> np.ndarray | None:
+        """Linear interpolation at ``t``, clamped to the oldest/newest entry (None while empty)."""
         ts = self.t
         if not ts:
-            return np.zeros(self.dim)
+            return None
         if t >= ts[-1]:
             return np.array(self.v[-1])
         i = bisect.bisect_left(ts, t)
@@ -503,6 +503,7 @@ class MasterCore:
                                       slave_predictor=cfg.slave_predictor, slave_calibrates=cfg.slave_calibrates)
         self.forward_delay = ForwardDelay()
         self.history = PositionHistory()          # pf_contact's input u over time
+        self._before_first_tick: collections.deque = collections.deque()    # force samples that came before it
         self._truths = 0                    # truths seen (every one_step_every-th is one-step scored)
         self.next_motion = t0
         self.motion_seq = 0
@@ -546,6 +547,9 @@ class MasterCore:
             self.rejected_out_of_range += 1
             return False
         u = self.history.at(sample_time)
+        if u is None:         # before our first tick there is no u for it: the contact PF takes it in at that
+            self._before_first_tick.append((sample_time, arrival, values, truth))     # tick, not with a made-up one
+            return True
         if truth is not None:                       # the paper's one-step: this sample's time, predicted
             last = self.bank.last_sample_time       # from the samples before it (every one_step_every-th)
             self._truths += 1
@@ -618,6 +622,8 @@ class MasterCore:
             self.next_motion = self.t0 + self.motion_seq * self.cfg.motion_period
         self.contact_u = self._contact_input(now)
         self.history.append(now, self.contact_u)
+        while self._before_first_tick:
+            self.on_force(*self._before_first_tick.popleft())
 
         force = np.zeros(3)
         if self.bank.last_sample_time is not None:

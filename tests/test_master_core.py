@@ -47,3 +47,22 @@ def test_echo_alone_gives_an_estimate_and_bad_echoes_are_ignored():
 def test_unknown_contact_input_is_refused():
     with pytest.raises(ValueError, match="contact_input"):
         MasterCore(load_scenario("lee2010"), MasterConfig(contact_input="telepathy"))
+
+
+def test_a_force_sample_before_the_first_tick_waits_for_its_u():
+    """Live, the slave streams before the master's first tick: such a sample reaches the contact PF at
+    that tick, with the tick's u, never with a made-up u = 0 (which put the PF's wall prior 28 cm
+    from the arm and cost the first press 4x its offline error)."""
+    sc = load_scenario("lee2010")
+    core = MasterCore(sc, MasterConfig.from_scenario(sc, predictor="pf_contact", particles=50))
+    seen = []
+    observe = core.bank.observe
+    core.bank.observe = lambda t, v, u=None, arrival=None: seen.append((t, u)) or observe(t, v, u=u, arrival=arrival)
+    core.start(0.0)
+    core.on_force(-0.01, 0.0, [0.0, 0.0, 0.0], truth=[0.0, 0.0, 0.0])
+    assert seen == [] and core.bank.last_sample_time is None
+    core.tick(0.0)
+    assert [t for t, _ in seen] == [-0.01] and core.bank.last_sample_time == -0.01
+    assert np.allclose(seen[0][1], core.contact_u) and abs(core.contact_u[0]) > 0.1   # the arm's x, not 0
+    core.on_force(0.0, 0.001, [0.0, 0.0, 0.0], truth=[0.0, 0.0, 0.0])
+    assert [t for t, _ in seen] == [-0.01, 0.0]                  # from then on, at once
