@@ -141,6 +141,7 @@ def run(argv=None) -> int:
                              "continuous_force_n": core.device.continuous_force,
                              "max_rendered_n": core.max_rendered}
         summary["duration_s"] = duration
+        summary["t0_monotonic_s"] = core.t0 - args.clock_offset   # where the run starts on the proxy's clock
         summary = runtime.finish(summary, pacer=pacer, stop=stop, stream=stream, link=link, bank=core.bank,
                                  sent=sent, sock=sock, rcvbuf=rcvbuf, tel=tel, args=args, scenario=sc.name)
         log.info("stopped (%s); %d motion samples sent, %d force received",

@@ -123,7 +123,7 @@ def serve(args, on_datagram=None, on_exit=None) -> int:
     if args.summary_json:
         import json
         with open(args.summary_json, "w") as f:
-            json.dump({"seed": args.seed, **summary}, f, indent=1)
+            json.dump({"seed": args.seed, "epoch_monotonic_s": proxy.epoch, **summary}, f, indent=1)
     if on_exit is not None:
         on_exit(summary)
     return 0

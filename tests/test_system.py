@@ -102,6 +102,54 @@ def test_live_run_agrees_with_offline(live, offline):
 
 
 @pytest.mark.slow
+def test_offline_on_a_live_runs_delays_meets_them(live, tmp_path):
+    """--delays-from a live run: the offline run meets the delays that run's proxy applied in the
+    master's 5 s (each direction's median within 1.5 ms, the delay histogram's resolution; lee2010's
+    5 s windows differ by ~10 ms) and reports the live figures beside its own."""
+    import csv
+    out = tmp_path / "pair.json"
+    p = subprocess.run([sys.executable, "-m", "dashboards", "offline", "--delays-from", str(live["dir"]),
+                        "--summary-json", str(out)], capture_output=True, text=True, timeout=120, env=ENV)
+    assert p.returncode == 0, p.stderr[-2000:]
+    (pair,) = json.loads(out.read_text())["pairs"]
+    off, got = pair["offline_result"], live["metrics"]
+    assert off["seed"] == got["seed"] and off["master"]["closed_loop"]["closed"]
+    d = live["dir"]
+    t0 = got["master"]["t0_monotonic_s"] - json.loads((d / "netem.json").read_text())["epoch_monotonic_s"]
+    rows = list(csv.DictReader(open(d / "netem.csv")))
+    for side, direction in (("master", "down"), ("slave", "up")):
+        applied = [float(r["scheduled_s"]) - float(r["arrival_s"]) for r in rows
+                   if r["direction"] == direction and r["scheduled_s"] and t0 <= float(r["arrival_s"]) < t0 + 5]
+        assert abs(off[side]["delay_ms"]["p50"] - 1e3 * np.median(applied)) < 1.5
+    assert f"pf_contact live {pair['live']['master pf_contact'][0]:.3f}" in p.stdout
+
+
+def test_offline_replays_trace_delays_from_the_masters_start(tmp_path):
+    """A live run's record, synthetic: down delays 20 ms until 1 s after the proxy started, 80 ms after;
+    the master started 0.5 s after the proxy, so offline (time 0 = the master's start) the step is at 0.5 s."""
+    from dashboards.runs.offline import live_network
+    rows = ["direction,index,arrival_s,scheduled_s,departure_s,size,fate"]
+    for k in range(3000):
+        t = k * 1e-3
+        d = 0.020 if t < 1.0 else 0.080
+        rows += [f"up,{k},{t:.7f},{t + 0.030:.7f},{t + 0.030:.7f},120,forwarded",
+                 f"down,{k},{t:.7f},{t + d:.7f},{t + d:.7f},112,forwarded"]
+    (tmp_path / "netem.csv").write_text("\n".join(rows) + "\n")
+    (tmp_path / "netem.json").write_text(json.dumps({"epoch_monotonic_s": 100.0}))
+    (tmp_path / "master.json").write_text(json.dumps({"t0_monotonic_s": 100.5, "seed": 3, "scenario": "lee2010",
+                                                      "closed_loop": {"closed": False}}))
+    (tmp_path / "metrics.json").write_text(json.dumps({"particles": 50}))
+    net = live_network(tmp_path)
+    assert (net["seed"], net["particles"], net["closed_loop"]) == (3, 50, False)
+    r = run_offline(OfflineConfig(seed=3, duration=1.0, preset=None, up=net["up"], down=net["down"],
+                                  epoch=net["epoch"], particles=50, keep_series=True,
+                                  master={"predictors": ("hold",)}, slave={"predictors": ("hold",)}))
+    down = np.asarray(r["series"]["delay_down"])        # one per force sample, sent every ms from t = 0
+    assert np.allclose(down[:490], 0.020) and np.allclose(down[510:990], 0.080)
+    assert np.allclose(r["series"]["delay_up"], 0.030)
+
+
+@pytest.mark.slow
 def test_demo_on_several_seeds_tabulates_each_and_their_mean(tmp_path):
     """--seeds 2: two demos on consecutive seeds, each with its own run directory, and demos.md whose
     mean row is the mean of the runs' own pf_contact / hold-last."""
@@ -229,6 +277,7 @@ def test_offline_cli_scores_a_range_of_seeds_in_either_loop(tmp_path):
     ["dashboards", "offline", "--bench", "-1"],
     ["dashboards", "offline", "--seeds", "0"],
     ["dashboards", "offline", "--seeds", "2", "--bench", "1"],
+    ["dashboards", "offline", "--delays-from", "{tmp}/no-such-run"],
     ["dashboards", "experiment", "table2", "--preset", "nope", "--out", "{tmp}/out"],
     ["dashboards", "experiment", "pf-vs-ekf", "--scenario", "nope", "--out", "{tmp}/out"],
     ["dashboards", "snapshot", "{tmp}/missing.rrd", "--out", "{tmp}/out/x.png"],

@@ -10,11 +10,14 @@ from __future__ import annotations
 
 import dataclasses
 import heapq
+import json
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
+from dashboards.viz.report import hold_ratios
 from master.core import MasterConfig, MasterCore
 from master.scenario import load_scenario
 from netem.link import runtime
@@ -51,6 +54,7 @@ class OfflineConfig:
     noise_reading: str = "sensor"           # how the paper's Gamma(2, 3) enters: NOISE_READINGS below
     calibrate: bool = False                 # both sides' predictors (and the master's command replica) learn
                                             # their parameters from the stream, inline (predict/selfcal.py)
+    epoch: float = 0.0                      # simulated time of the delay processes' and traces' time 0
 
 
 #: The readings of the paper's Gamma noise (docs/results/noise-reading.md):
@@ -125,7 +129,7 @@ def run(cfg: OfflineConfig) -> dict:
     wall0 = time.perf_counter()
     sc, master, slave = build_cores(cfg)
     up, down = make_paths(preset=cfg.preset, up=cfg.up, down=cfg.down, both=cfg.both,
-                          shared=cfg.shared, seed=cfg.seed)
+                          shared=cfg.shared, seed=cfg.seed, epoch=cfg.epoch)
     duration = float(cfg.duration if cfg.duration is not None else sc.duration)
     dt = master.cfg.dt
     n_ticks = int(round(duration / dt))
@@ -203,6 +207,8 @@ EXAMPLES = """examples:
   python -m dashboards offline --seed 200 --seeds 10 --loop closed   # fresh seeds 200-209, the demo's loop:
                                              # each run's headline, then the contact PF / hold-last ratios
   python -m dashboards offline --seeds 5 --params contact.toml    # the same with your model parameters
+  python -m dashboards offline --delays-from runs/demos-20261221-171500   # every live demo of a
+                                             # `demo --seeds` again offline, on the delays it met
 """
 
 
@@ -230,6 +236,10 @@ def parse_args(argv):
     p.add_argument("--seeds", type=int, default=1, metavar="N",
                    help="run seeds seed ... seed+N-1 and print the predictors' ratios to hold-last over them")
     p.add_argument("--summary-json", metavar="FILE", help="write the whole result here (with --seeds, every run's)")
+    p.add_argument("--delays-from", metavar="RUN_DIR",
+                   help="replay the network a live demo met (its proxy's recorded delays, aligned to its "
+                        "master's start) with that run's seed, scenario and loop, and print its live figures "
+                        "beside the offline ones; a `demo --seeds` directory does every run in it")
     p.add_argument("--bench", type=int, default=0, metavar="N",
                    help="time one first run and N warm runs (seeds seed+1 ... seed+N) and print the figures")
     a = p.parse_args(argv)
@@ -239,6 +249,8 @@ def parse_args(argv):
         p.error("--seeds must be >= 1")
     if a.seeds > 1 and a.bench:
         p.error("--seeds and --bench do not combine (both run the seeds after --seed)")
+    if a.delays_from and (a.seeds > 1 or a.bench or a.up or a.down):
+        p.error("--delays-from takes the network, seed and loop from the live run: no --seeds, --bench, --up, --down")
     return a
 
 
@@ -264,11 +276,67 @@ def ratios_to_hold(runs) -> dict:
     render, and the slave's motion PF)."""
     out = {}
     for side, names in (("master", ("pf_contact", "rls_contact")), ("slave", ("pf",))):
+        per_run = [hold_ratios(x[side]) for x in runs]
         for name in names:
-            if all(name in x[side]["predictors"] for x in runs):
-                out[f"{side} {name}"] = [x[side]["predictors"][name]["full"]["rmse"] /
-                                         x[side]["predictors"]["hold"]["full"]["rmse"] for x in runs]
+            if all(name in r for r in per_run):
+                out[f"{side} {name}"] = [r[name] for r in per_run]
     return out
+
+
+def live_network(run_dir: Path) -> dict:
+    """What an offline run needs to meet the network a live demo met: the proxy's applied delays per
+    datagram (netem.csv, both directions as traces) with their time 0 put at the master's start (the
+    proxy's and the master's monotonic clocks, from netem.json and master.json), and the run's seed,
+    scenario, loop and particle count. Not replayed: loss (the traces carry delays) and the live hosts'
+    own latency around the proxy (sender to proxy, its release, on to the receiver's tick: 1 ms median
+    per hop, ~6 ms mean in all on this 2-core machine, docs/predict.md)."""
+    try:
+        netem = json.loads((run_dir / "netem.json").read_text())
+        master = json.loads((run_dir / "master.json").read_text())
+        metrics = json.loads((run_dir / "metrics.json").read_text())
+    except (OSError, ValueError) as exc:
+        raise runtime.UsageError(f"{run_dir} is not a complete demo run directory ({exc})") from None
+    if "epoch_monotonic_s" not in netem or "t0_monotonic_s" not in master:
+        raise runtime.UsageError(f"{run_dir}: its netem.json or master.json has no clock origin "
+                                 "(recorded before 2026-12-21): rerun the demo")
+    trace = f"trace {run_dir / 'netem.csv'}"
+    return {"up": trace, "down": trace, "epoch": netem["epoch_monotonic_s"] - master["t0_monotonic_s"],
+            "seed": int(master["seed"]), "scenario": master["scenario"], "particles": metrics["particles"],
+            "closed_loop": bool(master.get("closed_loop", {}).get("closed", False))}
+
+
+def _live_runs(path: str) -> list:
+    """The run directories --delays-from names: one demo's, or every run of a ``demo --seeds`` directory."""
+    root = Path(path)
+    if (root / "demos.json").exists():
+        return [root / r["run"] for r in json.loads((root / "demos.json").read_text())]
+    return [root]
+
+
+def _on_live_delays(a) -> dict:
+    """--delays-from: each live run again offline on its own delays, beside its live figures."""
+    import statistics
+    pairs = []
+    for run_dir in _live_runs(a.delays_from):
+        net = live_network(run_dir)
+        cfg = dataclasses.replace(_config(a, net["seed"]), preset=None, up=net["up"], down=net["down"],
+                                  epoch=net["epoch"], scenario=net["scenario"], particles=net["particles"],
+                                  master={"closed_loop": net["closed_loop"]})
+        check_config(cfg)
+        off = run(cfg)
+        live = json.loads((run_dir / "metrics.json").read_text())
+        pairs.append({"run": run_dir.name, "live": ratios_to_hold([live]), "offline": ratios_to_hold([off]),
+                      "offline_result": off})
+        print(f"{run_dir.name} seed {net['seed']}: " + ", ".join(
+            f"{name} live {pairs[-1]['live'][name][0]:.3f} / offline {v[0]:.3f}" for name, v in pairs[-1]["offline"].items()),
+            flush=True)
+    if len(pairs) > 1:
+        for name in pairs[0]["offline"]:
+            lv = [p["live"][name][0] for p in pairs]
+            ov = [p["offline"][name][0] for p in pairs]
+            print(f"{name} / hold-last over {len(pairs)} runs: live {statistics.mean(lv):.3f}, offline on the "
+                  f"same delays {statistics.mean(ov):.3f} (paired difference {statistics.mean(lv) - statistics.mean(ov):+.3f})")
+    return {"pairs": pairs}
 
 
 def run_cli(argv=None) -> int:
@@ -277,6 +345,9 @@ def run_cli(argv=None) -> int:
     from predict import defaults
     from predict.replay import with_param_files
     a.model_params = None if not a.params else runtime.checked(with_param_files, defaults.MODELS, a.params)
+    if a.delays_from:
+        runtime.write_json(a.summary_json, _on_live_delays(a))
+        return 0
     cfg = _config(a, a.seed)
     check_config(cfg)
     r = run(cfg)
