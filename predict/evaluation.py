@@ -15,9 +15,11 @@ moment. Causal on purpose: interpolating towards the next tick, as before
 2026-12-21, handed every predictor samples that arrived after the truth's time,
 and live, where ticks are late or skipped, it flattered hold-last most (its
 force RMSE 7 % low on a lee2010 demo, docs/predict.md). On a run whose truths
-fall on its ticks (every offline run) the two rules agree exactly. Only running sums are kept — per predictor and column group: n, Σe²,
-Σ|e| — in total, in the paper's window, and in bins of ``bin_s`` seconds over the
-first ``bin_span_s`` seconds (with each bin's mean delay, to find a run's own
+fall on its ticks (every offline run) the two rules agree exactly.
+
+Only running sums are kept — per predictor and column group: n, Σe², Σ|e| — in
+total, in the paper's window, and in bins of ``bin_s`` seconds over the first
+``bin_span_s`` seconds (with each bin's mean delay, to find a run's own
 largest-delay window). Memory does not grow with the run. With ``record=True``
 (offline figures) every row is also kept, for :meth:`series`.
 

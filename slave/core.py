@@ -6,8 +6,8 @@ driver (dashboards/runs/offline.py, simulated time).
 
 Each tick: every predictor estimates the master's *current* pose from the
 delayed samples; the one in charge is the arm's target; the world steps one
-dt (or every dt a late live tick missed); the tip's contact force is the sample sent back (plus sensor noise, as in
-the paper). Safety: predictions are not extrapolated more than
+dt (and every dt a late live tick missed); the tip's contact force is the
+sample sent back (plus sensor noise, as in the paper). Safety: predictions are not extrapolated more than
 ``max_horizon`` past the newest sample (hold instead), and when no motion has
 arrived for ``hold_timeout`` the arm safe-stops: its target freezes at the
 tip's present pose, so it stops and does not push.
