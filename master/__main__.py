@@ -101,6 +101,9 @@ def run(argv=None) -> int:
              host, port, *sock.getsockname()[:2], "authenticated" if key else "no key: replies from other addresses are rejected",
              sc.name, duration, args.predictor, args.seed)
     log.info("%s loop, render %s", "closed" if core.closed_loop else "open", core.cfg.render)
+    # the telemetry session before the link: opening it takes up to ~1 s, and the slave streams from
+    # the handshake on, so its force samples would queue in our socket for that long before the first tick
+    tel = telemetry.from_args(args, "master")
     if not runtime.connect(link, args.connect_timeout):
         log.warning("no answer from %s:%d within %.0f s; starting anyway (the link keeps trying)",
                     host, port, args.connect_timeout)
@@ -108,7 +111,6 @@ def run(argv=None) -> int:
     core.start(t0)
     if args.realtime:
         log.info(try_realtime())
-    tel = telemetry.from_args(args, "master")
     tel.event("config", {"process": "master", "scenario": sc.name, "seed": args.seed,
                          "predictor": args.predictor, "particles": args.particles, "duration": duration,
                          "t0": core.t0, "render": core.cfg.render, "closed_loop": core.closed_loop})

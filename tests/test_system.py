@@ -182,6 +182,9 @@ def test_demo_with_recorder_writes_a_verified_recording(tmp_path):
     assert rows["/master/motion/sent"] == pytest.approx(100, abs=3)       # 50 Hz × 2 s
     assert any(s.startswith("/world/scene") for s in static)
     assert "Recording:" in res["stdout"]
+    # the master opens its telemetry before the handshake: no force sample waits in its socket for the
+    # session to open (it did, 0.1-0.8 s, and a summary showed 857 ms force delays on a 160 ms path)
+    assert res["metrics"]["master"]["delay_ms"]["max"] < 400
 
 
 def test_offline_driver_is_deterministic_and_scores_every_predictor():
