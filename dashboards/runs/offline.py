@@ -287,7 +287,7 @@ def live_network(run_dir: Path) -> dict:
     """What an offline run needs to meet the network a live demo met: the proxy's applied delays per
     datagram (netem.csv, both directions as traces) with their time 0 put at the master's start (the
     proxy's and the master's monotonic clocks, from netem.json and master.json), and the run's seed,
-    scenario, loop and particle count. Not replayed: loss (the traces carry delays) and the live hosts'
+    scenario, loop and particle count, and its live result (metrics.json). Not replayed: loss (the traces carry delays) and the live hosts'
     own latency around the proxy (sender to proxy, its release, on to the receiver's tick: 1 ms median
     per hop, ~6 ms mean in all on this 2-core machine, docs/predict.md)."""
     try:
@@ -302,7 +302,7 @@ def live_network(run_dir: Path) -> dict:
     trace = f"trace {run_dir / 'netem.csv'}"
     return {"up": trace, "down": trace, "epoch": netem["epoch_monotonic_s"] - master["t0_monotonic_s"],
             "seed": int(master["seed"]), "scenario": master["scenario"], "particles": metrics["particles"],
-            "closed_loop": bool(master.get("closed_loop", {}).get("closed", False))}
+            "closed_loop": bool(master.get("closed_loop", {}).get("closed", False)), "live": metrics}
 
 
 def _live_runs(path: str) -> list:
@@ -324,8 +324,7 @@ def _on_live_delays(a) -> dict:
                                   master={"closed_loop": net["closed_loop"]})
         check_config(cfg)
         off = run(cfg)
-        live = json.loads((run_dir / "metrics.json").read_text())
-        pairs.append({"run": run_dir.name, "live": ratios_to_hold([live]), "offline": ratios_to_hold([off]),
+        pairs.append({"run": run_dir.name, "live": ratios_to_hold([net["live"]]), "offline": ratios_to_hold([off]),
                       "offline_result": off})
         print(f"{run_dir.name} seed {net['seed']}: " + ", ".join(
             f"{name} live {pairs[-1]['live'][name][0]:.3f} / offline {v[0]:.3f}" for name, v in pairs[-1]["offline"].items()),
