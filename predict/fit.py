@@ -140,6 +140,15 @@ class _Stream:
         self.horizon = self.t[self.target] - self.t[self.base]
         self.scale = float(np.std(np.diff(self.y, axis=0))) or 1.0
 
+    def independent(self) -> float:
+        """About how many independent prediction errors the targets hold: predictions over overlapping
+        horizons share their errors, so one per horizon-long stretch of samples."""
+        if self.target.size < 2:
+            return float(self.target.size)
+        spacing = float(np.median(np.diff(self.t)))
+        horizon = float(np.median(self.horizon))
+        return self.target.size / max(1.0, horizon / spacing) if spacing > 0 else float(self.target.size)
+
     def cost(self, log_r: float, tau: float) -> tuple[float, float]:
         """(mean squared prediction error at the stream's delays, ML sigma^2) for r = 10^log_r."""
         r = 10.0 ** log_r
@@ -156,7 +165,8 @@ class _Stream:
 
 def fit_dynamics(t, y, arrival, axes=None) -> dict:
     """{'q', 'tau_v', 'sigma', 'prediction_rmse'} of the motion model from arrived samples (shared over
-    ``axes``, default the first three: position in one unit). ValueError with fewer than MIN_SAMPLES."""
+    ``axes``, default the first three: position in one unit), with the selection's 'cost', 'excited'
+    and 'independent' (_Stream.independent). ValueError with fewer than MIN_SAMPLES."""
     y = np.asarray(y, float).reshape(len(t), -1)
     axes = list(range(min(3, y.shape[1]))) if axes is None else list(axes)
     s = _Stream(t, y, arrival, axes)
@@ -195,7 +205,8 @@ def fit_dynamics(t, y, arrival, axes=None) -> dict:
         raise ValueError("the fitted dynamics predict no better than holding the last sample")
     sigma = math.sqrt(max(sigma2, 1e-300))
     out = {"q": 10.0 ** lr * sigma2, "tau_v": None if math.isinf(tau) else tau, "sigma": sigma,
-           "prediction_rmse": math.sqrt(mse) * s.scale, "cost": mse * s.scale ** 2, "excited": excited}
+           "prediction_rmse": math.sqrt(mse) * s.scale, "cost": mse * s.scale ** 2, "excited": excited,
+           "independent": s.independent()}
     law = noise_law(s.t, s.y, sigma)
     if law is not None:
         out["obs_noise"] = law

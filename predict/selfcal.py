@@ -34,6 +34,9 @@ REPLAY_DYNAMICS = 500
 #: first contact; the input lag is not fitted and lee2010's lead is its slave's controller, so it
 #: starts at the model's 0: on the contact families, which have none, -15 ms gave 0.16-0.69 x hold-last)
 FIRST_GUESS = {"contact": {k: v for k, v in defaults.CONTACT.items() if k not in ("side", "lag")}}   # side: any dim
+#: the dynamics' fitted parameters that the final prediction error counts (r = q / sigma^2 and tau_v;
+#: sigma is the errors' scale)
+FITTED_DYNAMICS = 2
 #: the parameters each model's fit provides
 FITTED = {"motion": ("q", "tau_v", "sigma", "obs_noise"), "force": ("q", "tau_v", "sigma", "obs_noise", "side"),
           "contact": ("side", "sigma", "k_min", "k_max", "f_max", "eps", "q_c", "q_b")}
@@ -214,6 +217,7 @@ class SelfCalibrating(Predictor):
             return None
         cost = got.pop("cost", None)
         got.pop("prediction_rmse", None)
+        independent = got.pop("independent", math.inf)
         excited = got.pop("excited", True)
         keep = {"excited": excited, "contact_seen": self.contact_seen, "params": None}
         holding = not self.start and not self.refits_applied        # hold-last until now: any fit is better
@@ -223,7 +227,7 @@ class SelfCalibrating(Predictor):
         # the first fit that sees movement replaces one made at rest (whose window, mostly rest, would
         # favour it); otherwise a fit must predict clearly better than the parameters in use
         first_movement = excited and not self._params_excited
-        if cost is not None and not holding and not first_movement and not self._better(cost, t, y, a):
+        if cost is not None and not holding and not first_movement and not self._better(cost, independent, t, y, a):
             law = got.get("obs_noise")
             if "obs_noise" not in FITTED[self.model] or "obs_noise" in self.fixed or \
                     self._same_law(law, self.params.get("obs_noise")):
@@ -270,13 +274,25 @@ class SelfCalibrating(Predictor):
             inner.observe(ts, self.sign * yy, uu)
         self.inner = inner
 
-    def _better(self, cost: float, t, y, a) -> bool:
+    def _better(self, cost: float, independent: float, t, y, a) -> bool:
         """Whether fitted dynamics predict the recent samples clearly (5 %) better, at their own delays,
-        than the parameters in use (early data, e.g. an operator at rest, can fit anything)."""
+        than the parameters in use (early data, e.g. an operator at rest, can fit anything), once their
+        cost is raised by what fitting these very samples gains: Akaike's final prediction error
+        (1 + k/m) / (1 - k/m) for k = 2 fitted dynamics on m independent errors (Ljung, System
+        Identification, 1999, 16.4). Without it a fit of lee2010's first 38 motion samples (50 Hz, about
+        7 independent errors) "predicted 5 % better" than the calibrated defaults and then predicted the
+        rest 10 % worse (seeds 100-105, closed loop: slave PF 0.589 of hold-last against 0.535).
+        Against dynamics fitted earlier on (mostly) the same samples, which share that gain, there is no
+        penalty: the families' first fits, made on little data, must give way soon."""
+        penalty = 1.0
+        if "q" not in self.params:             # the dynamics in use are the start (or the defaults)
+            if independent <= FITTED_DYNAMICS + 1:
+                return False
+            penalty = (1 + FITTED_DYNAMICS / independent) / (1 - FITTED_DYNAMICS / independent)
         cur = {**self._model_defaults(), **self.start, **self.params, **self.fixed}
         axes = None if self.model == "motion" else range(self.dim)
         try:
-            return cost < 0.95 * fit.dynamics_cost(t, y, a, cur["q"], cur["tau_v"], cur["sigma"], axes=axes)
+            return penalty * cost < 0.95 * fit.dynamics_cost(t, y, a, cur["q"], cur["tau_v"], cur["sigma"], axes=axes)
         except (ValueError, KeyError, ZeroDivisionError):
             return True
 

@@ -103,22 +103,42 @@ def test_the_contact_family_presses_as_deep_as_it_says():
         assert math.isfinite(s.info["first_contact_s"])
 
 
-def test_fitted_dynamics_recover_the_generating_ones():
-    """A stream drawn from the model itself (integrated OU velocity, white acceleration q, noise sigma)."""
-    rng = np.random.default_rng(7)
-    q, tau, sigma, dt = 0.05, 0.4, 3e-4, 0.01
-    n = 3000
+def _model_stream(seed=7, n=3000, q=0.05, tau=0.4, sigma=3e-4, dt=0.01):
+    """(t, y) drawn from the motion model itself (integrated OU velocity, white acceleration q, noise
+    sigma) on 3 axes."""
+    rng = np.random.default_rng(seed)
     e = math.exp(-dt / tau)
     x, v = np.zeros((n, 3)), np.zeros(3)
     for i in range(1, n):
         v = e * v + math.sqrt(q * tau / 2 * (1 - e * e)) * rng.standard_normal(3)
         x[i] = x[i - 1] + v * dt
-    t = np.arange(n) * dt
-    y = x + rng.normal(0, sigma, x.shape)
+    return np.arange(n) * dt, x + rng.normal(0, sigma, x.shape)
+
+
+def test_fitted_dynamics_recover_the_generating_ones():
+    q, tau, sigma = 0.05, 0.4, 3e-4
+    t, y = _model_stream(q=q, tau=tau, sigma=sigma)
     got = fit_dynamics(t, y, t + 0.08)
     assert got["sigma"] == pytest.approx(sigma, rel=0.15), got
     assert 0.5 < got["q"] / q < 2.0, got
     assert got["tau_v"] is not None and 0.4 < got["tau_v"] / tau < 2.5, got
+
+
+@pytest.mark.parametrize("start_q", [0.05, 5e-6])
+def test_self_calibration_keeps_good_start_dynamics_and_replaces_bad_ones(start_q):
+    """Started at the generating dynamics a filter keeps them: its early fits predict their own few
+    samples better by overfitting them, which the final prediction error discounts (before 2026-12-21
+    a fit of the first samples replaced them). Started 10^4 too calm, a fit replaces them and
+    recovers the generating q."""
+    t, y = _model_stream(n=2000)
+    start = {"q": start_q, "tau_v": 0.4, "sigma": 3e-4}
+    p = make("kf", model="motion", dim=3, calibrate=True, start=start)
+    for ts, ys in zip(t, y):
+        p.observe(ts, ys, arrival=ts + 0.08)
+    if start_q == 0.05:
+        assert "q" not in p.params, p.params
+    else:
+        assert 0.5 < p.params["q"] / 0.05 < 2.0, p.params
 
 
 @pytest.mark.parametrize("law", ["gaussian", "gamma"])

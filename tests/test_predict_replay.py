@@ -154,3 +154,16 @@ def test_a_fitted_skewed_noise_law_round_trips_through_the_toml(tmp_path):
     r = subprocess.run([sys.executable, "-m", "predict", "replay", str(src), "--params", str(bad),
                         "--out", str(tmp_path / "o.csv")], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and f"--params {bad}: obs_noise" in r.stderr, r.stderr
+
+
+def test_a_summary_with_a_fitted_noise_law_is_written_as_its_spec(tmp_path):
+    """A calibrating filter's diagnostics hold the law it fitted; the run summaries (`offline --calibrate
+    on --summary-json`) write it as the spec --params reads, not crash on it."""
+    import json
+    from netem.link.runtime import write_json
+    from predict.models import GammaNoise
+    from predict.replay import parse_noise
+    law = GammaNoise(2.0, 3e-4, outliers=0.01)
+    out = tmp_path / "s.json"
+    write_json(str(out), {"fitted": {"obs_noise": law}})
+    assert parse_noise(json.loads(out.read_text())["fitted"]["obs_noise"]) == law

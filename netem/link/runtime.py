@@ -210,6 +210,8 @@ def _json_default(o):
         return o.item()
     if isinstance(o, np.ndarray):
         return o.tolist()
+    if hasattr(o, "spec"):             # a noise law (a fitted one is in a calibrating filter's diagnostics)
+        return o.spec
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
