@@ -227,7 +227,8 @@ class SelfCalibrating(Predictor):
         # the first fit that sees movement replaces one made at rest (whose window, mostly rest, would
         # favour it); otherwise a fit must predict clearly better than the parameters in use
         first_movement = excited and not self._params_excited
-        if cost is not None and not holding and not first_movement and not self._better(cost, independent, t, y, a):
+        if cost is not None and not holding and not first_movement and \
+                not self._better(cost, independent, t, y, a):
             law = got.get("obs_noise")
             if "obs_noise" not in FITTED[self.model] or "obs_noise" in self.fixed or \
                     self._same_law(law, self.params.get("obs_noise")):
@@ -279,7 +280,7 @@ class SelfCalibrating(Predictor):
         than the parameters in use (early data, e.g. an operator at rest, can fit anything), once their
         cost is raised by what fitting these very samples gains: Akaike's final prediction error
         (1 + k/m) / (1 - k/m) for k = 2 fitted dynamics on m independent errors (Ljung, System
-        Identification, 1999, 16.4). Without it a fit of lee2010's first 38 motion samples (50 Hz, about
+        Identification, 1999, ch. 16). Without it a fit of lee2010's first 38 motion samples (50 Hz, about
         7 independent errors) "predicted 5 % better" than the calibrated defaults and then predicted the
         rest 10 % worse (seeds 100-105, closed loop: slave PF 0.589 of hold-last against 0.535).
         Against dynamics fitted earlier on (mostly) the same samples, which share that gain, there is no
@@ -292,7 +293,8 @@ class SelfCalibrating(Predictor):
         cur = {**self._model_defaults(), **self.start, **self.params, **self.fixed}
         axes = None if self.model == "motion" else range(self.dim)
         try:
-            return penalty * cost < 0.95 * fit.dynamics_cost(t, y, a, cur["q"], cur["tau_v"], cur["sigma"], axes=axes)
+            in_use = fit.dynamics_cost(t, y, a, cur["q"], cur["tau_v"], cur["sigma"], axes=axes)
+            return penalty * cost < 0.95 * in_use
         except (ValueError, KeyError, ZeroDivisionError):
             return True
 
