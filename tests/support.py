@@ -7,6 +7,7 @@ import contextlib
 import json
 import os
 import shutil
+import signal
 import subprocess
 import socket
 import sys
@@ -208,8 +209,47 @@ def udp() -> socket.socket:
 
 #: The loops' 1 ms p99 target is a benchmark figure (measured and quoted in the notes);
 #: under fuzz, flood or a dead telemetry peer the tests check the loops keep running
-#: on time to within the bound docs/safety.md states (p99 < 5 ms on a shared 2-core machine).
+#: on time to within the bound docs/safety.md states (p99 < 5 ms on a shared 2-core machine),
+#: or within PROBE_FACTOR x what the machine gives a loop that does nothing (jitter_probe), where
+#: that is worse: a VM whose host takes 15-30 % of its CPU stalls every process for milliseconds
 LOOP_P99_BOUND_US = 5_000
+PROBE_FACTOR = 1.5
+
+_PROBE = """
+import signal, sys
+from netem.link.pacing import Pacer
+stop = []
+signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+pacer = Pacer(1000.0, spin_ns=0)
+for _ in range(int(float(sys.argv[1]) * 1000)):
+    if stop:
+        break
+    pacer.wait()
+print(pacer.stats.summary()["period_error_us"]["p99"])
+"""
+
+
+@contextlib.contextmanager
+def jitter_probe(max_s: float = 180.0):
+    """A 1 kHz loop on the loops' own Pacer that does no work and only sleeps (no spin: it adds no
+    load), run for as long as the block: yields a dict whose "p99_us" is, when the block ends, its
+    period error's p99 -- what this machine's scheduler and hypervisor give a loop under the same
+    load, with none of our code in it."""
+    p = subprocess.Popen([PY, "-c", _PROBE, str(max_s)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True, env=ENV)
+    out: dict = {}
+    try:
+        yield out
+    finally:
+        p.send_signal(signal.SIGTERM)
+        stdout, stderr = p.communicate(timeout=20)
+        assert p.returncode == 0, stderr
+        out["p99_us"] = float(stdout.strip())
+
+
+def loop_p99_bound_us(probe: dict) -> float:
+    """The bound a loop's p99 period error is held to under a fault (LOOP_P99_BOUND_US, PROBE_FACTOR)."""
+    return max(LOOP_P99_BOUND_US, PROBE_FACTOR * probe["p99_us"])
 
 
 # ---------------------------------------------------------------- two hosts

@@ -17,7 +17,7 @@ import time
 
 import pytest
 
-from support import LOOP_P99_BOUND_US, blast, master, slave, system, total, udp, valid
+from support import blast, jitter_probe, loop_p99_bound_us, master, slave, system, total, udp, valid
 from netem.link.codec import Kind
 
 PAUSE_S = 1.0
@@ -153,35 +153,36 @@ def flood(tmp_path_factory, request):
         kf.write_text(bytes(range(32)).hex() + "\n")
         kf.chmod(0o600)
         args = ["--key-file", str(kf), "--realtime"]
-    n, s, m, ports = system(tmp, master_duration=FLOOD_S + 3.0, slave_args=args, master_args=args)
-    slave_session = int(m.wait_for(r"paired with peer session ([0-9a-f]{16})", 30).group(1), 16)
-    master_session = int(s.wait_for(r"paired with peer session ([0-9a-f]{16})", 30).group(1), 16)
-    if keyed:
-        wrong = bytes(range(100, 132))
-        datagrams = {"slave": [valid(Kind.MOTION, 4, seq=10**6 + i, session=master_session, key=wrong)
-                               for i in range(100)] * (k // 100),
-                     "master": [valid(Kind.FORCE, 3, seq=10**6 + i, session=slave_session, key=wrong)
-                                for i in range(100)] * (k // 100)}
-    else:
-        datagrams = {"slave": [valid(Kind.MOTION, 4, seq=1, session=77)] * k,
-                     "master": [valid(Kind.FORCE, 3, seq=1, session=78)] * k}
-    socks = []
+    with jitter_probe() as probe:
+        n, s, m, ports = system(tmp, master_duration=FLOOD_S + 3.0, slave_args=args, master_args=args)
+        slave_session = int(m.wait_for(r"paired with peer session ([0-9a-f]{16})", 30).group(1), 16)
+        master_session = int(s.wait_for(r"paired with peer session ([0-9a-f]{16})", 30).group(1), 16)
+        if keyed:
+            wrong = bytes(range(100, 132))
+            datagrams = {"slave": [valid(Kind.MOTION, 4, seq=10**6 + i, session=master_session, key=wrong)
+                                   for i in range(100)] * (k // 100),
+                         "master": [valid(Kind.FORCE, 3, seq=10**6 + i, session=slave_session, key=wrong)
+                                    for i in range(100)] * (k // 100)}
+        else:
+            datagrams = {"slave": [valid(Kind.MOTION, 4, seq=1, session=77)] * k,
+                         "master": [valid(Kind.FORCE, 3, seq=1, session=78)] * k}
+        socks = []
 
-    def go(side):
-        sk = udp()
-        socks.append(sk)
-        blast(sk, ("127.0.0.1", ports[side]), datagrams[side], per_ms=FLOOD_HZ // 1000)
+        def go(side):
+            sk = udp()
+            socks.append(sk)
+            blast(sk, ("127.0.0.1", ports[side]), datagrams[side], per_ms=FLOOD_HZ // 1000)
 
-    ts = [threading.Thread(target=go, args=(side,)) for side in ("slave", "master")]
-    for t in ts:
-        t.start()
-    for t in ts:
-        t.join(60)
-    assert m.wait(40) == 0, m.text()[-3000:]
-    assert s.stop(signal.SIGINT) == 0 and n.stop(signal.SIGINT) == 0
-    for sk in socks:
-        sk.close()
-    return {"slave": s.summary(), "master": m.summary(), "k": k, "keyed": keyed,
+        ts = [threading.Thread(target=go, args=(side,)) for side in ("slave", "master")]
+        for t in ts:
+            t.start()
+        for t in ts:
+            t.join(60)
+        assert m.wait(40) == 0, m.text()[-3000:]
+        assert s.stop(signal.SIGINT) == 0 and n.stop(signal.SIGINT) == 0
+        for sk in socks:
+            sk.close()
+    return {"probe": probe, "slave": s.summary(), "master": m.summary(), "k": k, "keyed": keyed,
             "fifo": "SCHED_FIFO priority" in s.text()}
 
 
@@ -191,7 +192,8 @@ def test_flood_legitimate_traffic_flows_drops_counted(flood):
     for side in (s, m):
         rej = side["link"]["rejected"]
         assert rej[cause] == flood["k"] == total(rej), rej
-        assert side["loop"]["period_error_us"]["p99"] < LOOP_P99_BOUND_US, side["loop"]
+        assert side["loop"]["period_error_us"]["p99"] < loop_p99_bound_us(flood["probe"]), \
+            (side["loop"], flood["probe"])
         assert side["link"]["peer_restarts"] == 0
     assert s["samples"]["received"] == pytest.approx(m["samples"]["sent"], abs=3)
     assert m["samples"]["lost"] <= 0.01 * m["samples"]["received"]

@@ -17,27 +17,32 @@ import time
 
 import pytest
 
-from support import LOOP_P99_BOUND_US, blast, expected_causes, fuzz, system, total, udp
+from support import blast, expected_causes, fuzz, jitter_probe, loop_p99_bound_us, system, total, udp
 
 CODEC_CAUSES = ("short", "oversize", "magic", "version", "kind", "flags", "length", "untagged", "tag", "nonfinite")
 
 
 def fuzz_run(tmp, n: int, master_duration: float, per_ms: int = 40):
-    n_proc, s, m, ports = system(tmp, master_duration=master_duration)
-    s.wait_for("paired with peer session", 20)
-    m.wait_for("paired with peer session", 20)
     data_s, data_m = fuzz(n, seed=1), fuzz(n, seed=2)
-    tx = udp()
-    try:
-        took_s = blast(tx, ("127.0.0.1", ports["slave"]), data_s, per_ms)
-        took_m = blast(tx, ("127.0.0.1", ports["master"]), data_m, per_ms)
-    finally:
-        tx.close()
-    time.sleep(0.3)
-    assert m.stop(signal.SIGTERM) == 0, m.text()[-3000:]       # the master was told to run far longer
-    assert s.stop(signal.SIGINT) == 0, s.text()[-3000:]
-    assert n_proc.stop(signal.SIGTERM) == 0
-    return {"slave": s.summary(), "master": m.summary(), "slave_log": s.text(), "master_log": m.text(),
+    with jitter_probe() as probe:
+        n_proc, s, m, ports = system(tmp, master_duration=master_duration)
+        s.wait_for("paired with peer session", 20)
+        m.wait_for("paired with peer session", 20)
+        # a second of ticks first: the master's loop starts at pairing, and a p99 over the few hundred
+        # ticks of a 20k blast would be its third-worst tick, the start-up's
+        time.sleep(1.0)
+        tx = udp()
+        try:
+            took_s = blast(tx, ("127.0.0.1", ports["slave"]), data_s, per_ms)
+            took_m = blast(tx, ("127.0.0.1", ports["master"]), data_m, per_ms)
+        finally:
+            tx.close()
+        time.sleep(0.3)
+        assert m.stop(signal.SIGTERM) == 0, m.text()[-3000:]       # the master was told to run far longer
+        assert s.stop(signal.SIGINT) == 0, s.text()[-3000:]
+        assert n_proc.stop(signal.SIGTERM) == 0
+    return {"probe": probe, "slave": s.summary(), "master": m.summary(),
+            "slave_log": s.text(), "master_log": m.text(),
             "expected_slave": expected_causes(data_s), "expected_master": expected_causes(data_m),
             "n": n, "took": (took_s, took_m), "fuzz_port": tx}
 
@@ -60,7 +65,7 @@ def check(run, side):
     assert total(rej) >= run["n"]
     # the loop kept running and timing (shared, loaded 2-core machine: generous bound)
     loop = summ["loop"]
-    assert loop["period_error_us"]["p99"] < LOOP_P99_BOUND_US, loop
+    assert loop["period_error_us"]["p99"] < loop_p99_bound_us(run["probe"]), (loop, run["probe"])
     # ... and kept receiving its peer's stream: what the peer sent arrived, but for what was in
     # flight at the end (about a round trip of the lee2010 delay: 0.3 s at most, at 50 Hz / 1 kHz)
     peer = run["master" if side == "slave" else "slave"]

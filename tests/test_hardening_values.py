@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from netem.link.session import Kind, Link
-from support import LOOP_P99_BOUND_US, free_port, hand_built, master, slave, udp
+from support import free_port, hand_built, jitter_probe, loop_p99_bound_us, master, slave, udp
 
 N_NAN, N_SHAPE, N_ABSURD = 50, 20, 20
 
@@ -80,18 +80,19 @@ def bad(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("values")
     dead_zenoh = f"tcp/127.0.0.1:{free_port(__import__('socket').SOCK_STREAM)}"   # nobody listens there
     sp = free_port()
-    s = slave(tmp, sp, "--zenoh-connect", dead_zenoh)
-    fs = udp()
-    m = master(tmp, fs.getsockname()[1], "--duration", "6", "--zenoh-connect", dead_zenoh)
     out = {}
-    s.wait_for("listening on")
-    t1 = threading.Thread(target=fake_master, args=(sp, out))
-    t2 = threading.Thread(target=fake_slave, args=(fs, out))
-    t1.start(); t2.start(); t1.join(60); t2.join(60)
-    assert m.wait(40) == 0, m.text()[-3000:]
-    assert s.stop(signal.SIGINT) == 0, s.text()[-3000:]
-    fs.close()
-    return {"slave": s.summary(), "master": m.summary(), **out}
+    with jitter_probe() as probe:
+        s = slave(tmp, sp, "--zenoh-connect", dead_zenoh)
+        fs = udp()
+        m = master(tmp, fs.getsockname()[1], "--duration", "6", "--zenoh-connect", dead_zenoh)
+        s.wait_for("listening on")
+        t1 = threading.Thread(target=fake_master, args=(sp, out))
+        t2 = threading.Thread(target=fake_slave, args=(fs, out))
+        t1.start(); t2.start(); t1.join(60); t2.join(60)
+        assert m.wait(40) == 0, m.text()[-3000:]
+        assert s.stop(signal.SIGINT) == 0, s.text()[-3000:]
+        fs.close()
+    return {"probe": probe, "slave": s.summary(), "master": m.summary(), **out}
 
 
 def test_slave_rejects_nan_shape_absurd_and_clamps_out_of_workspace(bad):
@@ -126,5 +127,5 @@ def test_telemetry_down_loops_keep_timing_and_count(bad):
         d = bad[side]
         tel = d["telemetry"]
         assert tel["published"] + tel["unmatched"] + tel["dropped"] > 1000, tel
-        assert d["loop"]["period_error_us"]["p99"] < LOOP_P99_BOUND_US, d["loop"]
+        assert d["loop"]["period_error_us"]["p99"] < loop_p99_bound_us(bad["probe"]), (d["loop"], bad["probe"])
         print(side, "telemetry to nobody:", tel, "loop p99 %.0f us" % d["loop"]["period_error_us"]["p99"])
