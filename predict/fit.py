@@ -163,6 +163,10 @@ class _Stream:
         return mse, (s_norm / cnt if cnt else 1.0) * self.scale ** 2
 
 
+#: what a fit's dict says about the fit itself, not a parameter of the model: no parameter file holds them
+SELECTION_KEYS = ("cost", "contact", "excited", "independent")
+
+
 def fit_dynamics(t, y, arrival, axes=None) -> dict:
     """{'q', 'tau_v', 'sigma', 'prediction_rmse'} of the motion model from arrived samples (shared over
     ``axes``, default the first three: position in one unit), with the selection's 'cost', 'excited'

@@ -259,7 +259,7 @@ def fit_main(args) -> int:
     for k, v in got.items():
         if k == "prediction_rmse":
             print(f"# prediction RMSE at this stream's delays: {v:.4g}")
-        elif k in ("cost", "contact", "excited", "independent"):
+        elif k in fit.SELECTION_KEYS:
             continue
         elif k == "sign":
             print(f"# sensor sign {v:+.0f}: {'force on the tip' if v > 0 else 'force by the tip'}")

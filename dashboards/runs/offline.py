@@ -287,7 +287,8 @@ def live_network(run_dir: Path) -> dict:
     """What an offline run needs to meet the network a live demo met: the proxy's applied delays per
     datagram (netem.csv, both directions as traces) with their time 0 put at the master's start (the
     proxy's and the master's monotonic clocks, from netem.json and master.json), and the run's seed,
-    scenario, loop and particle count, and its live result (metrics.json). Not replayed: loss (the traces carry delays) and the live hosts'
+    scenario, loop and particle count, and its live result (metrics.json). Not replayed: loss (the
+    traces carry delays) and the live hosts'
     own latency around the proxy (sender to proxy, its release, on to the receiver's tick: 1 ms median
     per hop, ~6 ms mean in all on this 2-core machine, docs/predict.md)."""
     try:
@@ -326,15 +327,15 @@ def _on_live_delays(a) -> dict:
         off = run(cfg)
         pairs.append({"run": run_dir.name, "live": ratios_to_hold([net["live"]]), "offline": ratios_to_hold([off]),
                       "offline_result": off})
+        live, offline = pairs[-1]["live"], pairs[-1]["offline"]
         print(f"{run_dir.name} seed {net['seed']}: " + ", ".join(
-            f"{name} live {pairs[-1]['live'][name][0]:.3f} / offline {v[0]:.3f}" for name, v in pairs[-1]["offline"].items()),
-            flush=True)
+            f"{name} live {live[name][0]:.3f} / offline {v[0]:.3f}" for name, v in offline.items()), flush=True)
     if len(pairs) > 1:
         for name in pairs[0]["offline"]:
-            lv = [p["live"][name][0] for p in pairs]
-            ov = [p["offline"][name][0] for p in pairs]
-            print(f"{name} / hold-last over {len(pairs)} runs: live {statistics.mean(lv):.3f}, offline on the "
-                  f"same delays {statistics.mean(ov):.3f} (paired difference {statistics.mean(lv) - statistics.mean(ov):+.3f})")
+            lv = statistics.mean(p["live"][name][0] for p in pairs)
+            ov = statistics.mean(p["offline"][name][0] for p in pairs)
+            print(f"{name} / hold-last over {len(pairs)} runs: live {lv:.3f}, offline on the same delays "
+                  f"{ov:.3f} (paired difference {lv - ov:+.3f})")
     return {"pairs": pairs}
 
 
