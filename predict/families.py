@@ -191,14 +191,27 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--kind", choices=("motion", "contact", "tremor"), default="motion")
     ap.add_argument("--seeds", type=int, nargs=2, default=(1000, 1009), metavar=("FIRST", "LAST"))
     ap.add_argument("--particles", type=int, default=200)
+    ap.add_argument("--duration", type=_positive_seconds, default=None,
+                    help="stream length in s (default: the family's, motion 20, contact 8)")
+
+
+def _positive_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"need a duration > 0 s, got {text}")
+    return value
 
 
 def run(a: argparse.Namespace) -> int:
     """Score the defaults on each seed of the family and print one line per seed and the summary."""
     rows = []
+    length = {} if a.duration is None else {"duration": a.duration}
     for seed in range(a.seeds[0], a.seeds[1] + 1):
         if a.kind == "contact":
-            s = contact_stream(seed)
+            s = contact_stream(seed, **length)
             learned = s.info["first_contact_s"] + 1.0        # before the first contact, no wall is known
             if not math.isfinite(learned):
                 print(f"seed {seed}: no contact in this stream")
@@ -211,7 +224,7 @@ def run(a: argparse.Namespace) -> int:
             print(f"seed {seed}: from 1 s after the first contact arrived: contact PF {pf:.3g} N, RLS hinge "
                   f"{rls:.3g} N, hold {hold:.3g} N; PF/hold {pf / hold:.2f}, RLS/hold {rls / hold:.2f}  {s.info}")
         else:
-            s = motion_stream(seed, tremor_only=a.kind == "tremor")
+            s = motion_stream(seed, tremor_only=a.kind == "tremor", **length)
             pf = score(make("pf", model="motion", dim=3, particles=a.particles, seed=seed, calibrate=True), s)
             hold = score(make("hold", dim=3), s)
             kf, q = best_cv_kf(s)

@@ -305,3 +305,25 @@ def test_a_flat_or_exact_contact_force_fits_to_finite_numbers():
             got = fit_contact(y, u, sigma=0.05)
             assert all(np.all(np.isfinite(np.asarray(v, dtype=float))) for k, v in got.items()
                        if k not in ("side",)), got
+
+
+def test_the_family_harness_takes_a_stream_length_and_refuses_a_bad_one(capsys, monkeypatch):
+    """`python -m predict families --duration S` scores streams of that length (the docs' 8 s figures);
+    a length that is not a positive number is a usage error, exit 2."""
+    from predict import families
+    ends, drawn = [], families.motion_stream
+
+    def recorded(*args, **kwargs):
+        stream = drawn(*args, **kwargs)
+        ends.append(stream.t[-1])
+        return stream
+    monkeypatch.setattr(families, "motion_stream", recorded)
+    assert families.main(["--kind", "motion", "--seeds", "2000", "2000", "--duration", "4"]) == 0
+    assert len(ends) == 1 and 3.9 < ends[0] < 4.0, ends
+    out = capsys.readouterr().out
+    assert "seed 2000: PF" in out and "over 1 seeds" in out
+    for bad in ("0", "-1", "nan", "abc"):
+        with pytest.raises(SystemExit) as exc:
+            families.main(["--duration", bad])
+        assert exc.value.code == 2
+        assert "need a duration > 0 s" in capsys.readouterr().err
