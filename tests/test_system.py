@@ -266,6 +266,10 @@ def test_offline_cli_scores_a_range_of_seeds_in_either_loop(tmp_path):
             for x in r["runs"]]
     assert r["ratios_to_hold"]["master pf_contact"] == pytest.approx(want)
     assert f"master pf_contact / hold-last over seeds 5-6: mean {np.mean(want):.3f}" in p.stdout
+    to_kf = [x["slave"]["predictors"]["pf"]["full"]["rmse"] / x["slave"]["predictors"]["kf"]["full"]["rmse"]
+             for x in r["runs"]]
+    assert r["slave_pf_to_kf"] == pytest.approx(to_kf)
+    assert f"slave pf / kf over seeds 5-6: mean {np.mean(to_kf):.4f}" in p.stdout
 
 
 @pytest.mark.parametrize("argv", [

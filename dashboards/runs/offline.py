@@ -283,6 +283,15 @@ def ratios_to_hold(runs) -> dict:
     return out
 
 
+def motion_pf_to_kf(runs) -> list:
+    """Each run's slave motion PF full-delay RMSE over its KF's, on the same samples (the docs' "motion
+    PF at least as good as the KF"); empty when the slave did not run both."""
+    preds = [x["slave"]["predictors"] for x in runs]
+    if not all("pf" in p and "kf" in p for p in preds):
+        return []
+    return [p["pf"]["full"]["rmse"] / p["kf"]["full"]["rmse"] for p in preds]
+
+
 def live_network(run_dir: Path) -> dict:
     """What an offline run needs to meet the network a live demo met: the proxy's applied delays per
     datagram (netem.csv, both directions as traces) with their time 0 put at the master's start (the
@@ -358,10 +367,14 @@ def run_cli(argv=None) -> int:
             runs.append(run(_config(a, a.seed + k)))
             print(_headline(runs[-1]))
         ratios = ratios_to_hold(runs)
+        seeds = f"seeds {a.seed}-{a.seed + a.seeds - 1}"
         for name, v in ratios.items():
-            print(f"{name} / hold-last over seeds {a.seed}-{a.seed + a.seeds - 1}: mean {statistics.mean(v):.3f} "
-                  f"(min {min(v):.3f}, max {max(v):.3f})")
-        r = {"runs": runs, "ratios_to_hold": ratios}
+            print(f"{name} / hold-last over {seeds}: mean {statistics.mean(v):.3f} (min {min(v):.3f}, max {max(v):.3f})")
+        to_kf = motion_pf_to_kf(runs)
+        if to_kf:
+            print(f"slave pf / kf over {seeds}: mean {statistics.mean(to_kf):.4f} (min {min(to_kf):.4f}, "
+                  f"max {max(to_kf):.4f})")
+        r = {"runs": runs, "ratios_to_hold": ratios, "slave_pf_to_kf": to_kf}
     if a.bench:
         warm = []
         for k in range(1, a.bench + 1):
