@@ -91,14 +91,48 @@ def cv_sample(X, dt, L, Z, jumps):
 
 
 @njit(cache=True)
-def cv_optimal(X, y, L, obs, R, Z, lw):
+def match_normal_pairs(Z, start, step, n, w, a):
+    """In place: the n pairs (Z[start + k step], Z[start + k step + 1]) given mean 0 and covariance I
+    exactly under the weights w[:, a] (normalised; an empty w: equal weights), by moment matching
+    (Glasserman 2003, sec. 4.5): a cloud moved by them gets its target's mean and covariance without
+    Monte Carlo error, where 200 i.i.d. draws leave the mean off by 1/sqrt(ESS) of a sd. The pairs'
+    shape stays the draws'. n < 3 or a degenerate draw: left as drawn."""
+    if n < 3:
+        return
+    eq = w.shape[0] == 0
+    m0 = m1 = s00 = s01 = s11 = 0.0
+    for k in range(n):
+        j = start + k * step
+        wk = 1.0 / n if eq else w[k, a]
+        z0, z1 = Z[j], Z[j + 1]
+        m0 += wk * z0
+        m1 += wk * z1
+        s00 += wk * z0 * z0
+        s01 += wk * z0 * z1
+        s11 += wk * z1 * z1
+    l00, l10, l11 = chol2(s00 - m0 * m0, s01 - m0 * m1, s11 - m1 * m1)
+    if l00 <= 1e-3 or l11 <= 1e-3:
+        return
+    for k in range(n):
+        j = start + k * step
+        z0 = (Z[j] - m0) / l00
+        Z[j + 1] = (Z[j + 1] - m1 - l10 * z0) / l11
+        Z[j] = z0
+
+
+@njit(cache=True)
+def cv_optimal(X, y, L, obs, R, Z, lw, w, ess):
     """The locally optimal proposal of a linear-Gaussian step, in place (Doucet, Godsill & Andrieu 2000):
     x' ~ p(x' | x, y) = N(m + K nu, Q - K K' S), lw += log p(y | x) = log N(nu; 0, S), with the prior
     mean m = (p + g v, e v), nu = y - mean(noise) - m_p, S = Q00 + R, K = Q[:, 0] / S; L = [L00, L10, L11,
     g, e] as cv_sample (Q = L L'); Z: 2*N*A standard normals, in cv_sample's order.
-    obs: the noise law's code. A Gaussian's R is its variance and the draw is exact; for a Gamma law the
-    draw uses a Gaussian of variance R as the likelihood's stand-in and the weight is corrected by
-    p(y | x') / N(y; x'_p + mean, R), so the importance sampling stays exact for the true law."""
+    obs: the noise law's code. A Gaussian's R is its variance and the draw is exact; its weights do not
+    depend on the draw, so they are normalised first (into w, ess; returns normalise's flag) and the
+    draws are moment-matched under them per axis (match_normal_pairs): the new cloud's weighted mean and
+    covariance are then exactly those the weights give the mean transition plus Q - K K' S. For a Gamma
+    law the draw uses a Gaussian of variance R as the likelihood's stand-in and the weight is corrected
+    by p(y | x') / N(y; x'_p + mean, R), so the importance sampling stays exact for the true law; those
+    weights depend on the draw, which is therefore left i.i.d., and lw unnormalised."""
     N, A, _ = X.shape
     q00 = L[0] * L[0]
     q01 = L[1] * L[0]
@@ -112,18 +146,27 @@ def cv_optimal(X, y, L, obs, R, Z, lw):
     lr = 0.5 * math.log(2.0 * math.pi * R)
     for i in range(N):
         for a in range(A):
-            j = i * A + a
-            z0, z1 = Z[2 * j], Z[2 * j + 1]
             m0 = X[i, a, 0] + L[3] * X[i, a, 1]
-            m1 = L[4] * X[i, a, 1]
             nu = y[a] - mean - m0
             lw[i, a] += -0.5 * nu * nu / S - lc
-            X[i, a, 0] = m0 + k0 * nu + c00 * z0
-            X[i, a, 1] = m1 + k1 * nu + c10 * z0 + c11 * z1
+            X[i, a, 0] = m0 + k0 * nu
+            X[i, a, 1] = L[4] * X[i, a, 1] + k1 * nu
+    if not gamma:
+        if not normalise(lw, w, ess):
+            return False
+        for a in range(A):
+            match_normal_pairs(Z, 2 * a, 2 * A, N, w, a)
+    for i in range(N):
+        for a in range(A):
+            j = i * A + a
+            z0, z1 = Z[2 * j], Z[2 * j + 1]
+            X[i, a, 0] += c00 * z0
+            X[i, a, 1] += c10 * z0 + c11 * z1
             if gamma:
                 r = y[a] - X[i, a, 0]
                 d = r - mean
                 lw[i, a] += noise_logpdf(r, obs) + 0.5 * d * d / R + lr
+    return True
 
 
 @njit(cache=True)
@@ -410,7 +453,8 @@ def cv_pf_step(state, X, lw, w, ess, dt, y, L, jumps, obs, sgn, hg, eps, thr, bu
 def gaussian_refresh(X, lw, w, ess, thr, Z):
     """Resampling by moment matching (the Gaussian particle filter, Kotecha & Djuric 2003), in place:
     on each axis whose ESS < thr*N the particles are redrawn from the Gaussian with the weighted
-    cloud's mean and covariance (2 states), at equal weights. Where the cloud is near Gaussian this
+    cloud's mean and covariance (2 states), at equal weights, with moment-matched draws
+    (match_normal_pairs): exactly that mean and covariance. Where the cloud is near Gaussian this
     keeps its spread, which duplicating a few heavy particles loses when a sharp likelihood meets a
     fast move. Z: 2*N*(number of low axes) standard normals; returns that number."""
     N, A, _ = X.shape
@@ -429,6 +473,7 @@ def gaussian_refresh(X, lw, w, ess, thr, Z):
             c01 += w[i, a] * d0 * d1
             c11 += w[i, a] * d1 * d1
         l00, l10, l11 = chol2(c00, c01, c11)
+        match_normal_pairs(Z, 2 * count * N, 2, N, w[:0], a)
         for i in range(N):
             j = 2 * (count * N + i)
             X[i, a, 0] = m0 + l00 * Z[j]
@@ -444,8 +489,7 @@ def cv_optimal_pf_step(state, X, lw, w, ess, y, L, obs, R, thr, buf, idx):
     by moment matching (gaussian_refresh) when buf is non-empty (else the caller resamples)."""
     Z = np.empty(2 * X.shape[0] * X.shape[1])
     fill_normal(state, Z)
-    cv_optimal(X, y, L, obs, R, Z, lw)
-    if not normalise(lw, w, ess):
+    if not cv_optimal(X, y, L, obs, R, Z, lw, w, ess) or (obs[0] == 1.0 and not normalise(lw, w, ess)):
         return -1
     c = n_low(ess, thr, X.shape[0])
     if c > 0 and buf.shape[0] == X.shape[0]:

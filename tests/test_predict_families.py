@@ -41,7 +41,7 @@ def test_motion_with_defaults_is_near_a_kf_grid_searched_on_the_stream():
         vs_hold.append(pf / score(make("hold", dim=3), s))
     print("motion PF / best CV-KF:", np.round(ratios, 2), "median", np.median(ratios), "PF / hold:",
           np.round(vs_hold, 2))
-    # measured on these seeds: median 1.055, max 1.53; PF / hold-last at most 1.06 (seed 2005: 1.4 mm
+    # measured on these seeds: median 1.031, max 1.54; PF / hold-last at most 1.07 (seed 2005: 1.4 mm
     # noise, 176 ms delays, where even the hindsight KF barely beats holding)
     assert np.median(ratios) <= 1.1 and max(ratios) <= 1.6, ratios
     assert max(vs_hold) <= 1.1, vs_hold
@@ -59,7 +59,7 @@ def test_on_skewed_noise_the_pf_beats_the_kf_with_the_same_fit():
         ratios.append(pf / score(make("kf", model="motion", dim=3, calibrate=True), s))
         laws.append(p.params.get("obs_noise") is not None)
     print("gamma-noise PF / KF:", np.round(ratios, 3), "noise law fitted:", laws)
-    # measured on these 9 seeds: 0.83-1.002, geometric mean 0.956; a Gamma law fitted on 7 (on the
+    # measured on these 9 seeds: 0.83-1.012, geometric mean 0.956; a Gamma law fitted on 7 (on the
     # other two the fitted sigma is mostly unmodelled movement, which is not skewed)
     assert math.exp(np.mean(np.log(ratios))) <= 0.98 and max(ratios) <= 1.05, ratios
     assert sum(laws) >= len(laws) / 2, laws

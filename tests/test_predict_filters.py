@@ -323,8 +323,9 @@ def test_kld_count_follows_the_spread_of_the_propagated_candidates():
 def test_the_optimal_proposal_follows_the_exact_posterior_where_the_prior_degenerates():
     """A linear-Gaussian stream whose noise (0.05 mm) is far below a step's spread (0.6 mm): the exact
     posterior is the KF's. Drawn from p(x' | x, y) (with moment-matched resampling) the PF's 0.1 s
-    prediction stays within a fraction of the KF's posterior sd of the KF's; drawn from the prior
-    (the paper's bootstrap), most particles miss each sample and it wanders several times further."""
+    prediction stays within 1/sqrt(N) of the KF's posterior sd of the KF's: i.i.d. draws alone would put
+    each step's mean that far off (the cloud's mean of N draws), moment-matched draws do not; drawn from
+    the prior (the paper's bootstrap), most particles miss each sample and it wanders further still."""
     rng = np.random.default_rng(5)
     q, sigma, dt, n = 1.0, 5e-5, 0.01, 1500
     x, v = np.zeros(n), 0.0
@@ -346,7 +347,9 @@ def test_the_optimal_proposal_follows_the_exact_posterior_where_the_prior_degene
             P = kf.P[0]
             sd.append(math.sqrt(P[0, 0] + 0.2 * P[0, 1] + 0.01 * P[1, 1]))   # sd of p + 0.1 v
     rel = {p: float(np.sqrt(np.mean(np.square(d)))) / float(np.mean(sd)) for p, d in dev.items()}
-    assert rel["optimal"] < 0.3 and rel["prior"] > 2 * rel["optimal"], rel     # measured: 0.14 and 0.70
+    n_particles = pfs["optimal"].diagnostics()["n_particles"]
+    # measured: 0.041 and 0.70 (i.i.d. draws: 0.14)
+    assert rel["optimal"] < 1 / math.sqrt(n_particles) and rel["prior"] > 2 * rel["optimal"], rel
     assert pfs["optimal"].model.optimal_proposal and not pfs["prior"].model.optimal_proposal
 
 

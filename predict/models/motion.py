@@ -76,7 +76,7 @@ class MotionModel(Model):
         counterpart of the fused step (the same draws)."""
         out = np.array(X, dtype=float, order="C")
         kernels.cv_optimal(out, np.asarray(y, dtype=float), self._mats(dt)[2], self._obs, self.proposal_var,
-                           rng.standard_normal(out.size), lw)
+                           rng.standard_normal(out.size), lw, np.empty(lw.shape), np.empty(lw.shape[1]))
         return out
 
     def _gain(self, dt):
