@@ -207,8 +207,8 @@ SC_HAS_U, SC_FN, SC_NBAD = range(3)
 SC_SIZE = 3
 #   constants (CP_SIZE,): fixed at construction (commit_n and the normal axis, -1 = none, as floats).
 (CP_EPS, CP_FMAX, CP_LAG, CP_VSLIP, CP_FLIP, CP_QC, CP_QLOGK, CP_QB, CP_QMU, CP_SD, CP_MEAN, CP_COMMIT,
- CP_NORMAL) = range(13)
-CP_SIZE = 13
+ CP_NORMAL, CP_LOGK_LO, CP_LOGK_HI) = range(15)
+CP_SIZE = 15
 
 
 @njit(cache=True, inline="always")
@@ -222,19 +222,33 @@ def contact_force(side, c, logk, b, u, eps, fmax, fr):
 
 
 @njit(cache=True)
-def contact_sample(X, sq, pflip, Z, U):
+def contact_sample(X, sq, pflip, Z, U, lo, hi):
     """In place: Gaussian random walks (sq: (A, 3) sds per axis; Z: >= 3*N*A normals); side redrawn
     where U < pflip[axis] (U/pflip is uniform given U < pflip, so the same uniform picks the new side).
-    mu (the log-k slot of a friction axis) is kept >= 0."""
+    A hinge's log k walks within its prior [lo, hi], reflected at the ends; mu (the log-k slot of a
+    friction axis) is kept >= 0."""
     N, A, _ = X.shape
     for i in range(N):
         for a in range(A):
             j = i * A + a
             X[i, a, 1] += sq[a, 0] * Z[3 * j]
-            X[i, a, 2] += sq[a, 1] * Z[3 * j + 1]
+            lk = X[i, a, 2] + sq[a, 1] * Z[3 * j + 1]
+            if X[i, a, 0] != 0.0:
+                lk = reflect(lk, lo, hi)
+            X[i, a, 2] = lk
             X[i, a, 3] += sq[a, 2] * Z[3 * j + 2]
             if U[j] < pflip[a]:
                 X[i, a, 0] = min(float(int(U[j] / pflip[a] * 3.0)), 2.0) - 1.0
+
+
+@njit(cache=True, inline="always")
+def reflect(x, lo, hi):
+    """x folded back into [lo, hi] at its ends (a random walk reflected there)."""
+    w = hi - lo
+    if w <= 0.0:
+        return lo
+    r = (x - lo) % (2.0 * w)
+    return lo + (r if r <= w else 2.0 * w - r)
 
 
 @njit(cache=True)
@@ -528,7 +542,7 @@ def contact_observe(state, X, lw, w, ess, dt, y, u, axes, scalars, consts, obs, 
     fill_normal(state, Z)
     U = np.empty(n)
     fill_uniform(state, U)
-    contact_sample(X, sq, pflip, Z, U)
+    contact_sample(X, sq, pflip, Z, U, consts[CP_LOGK_LO], consts[CP_LOGK_HI])
     contact_loglik(X, y, axes[CS_UEFF], lw, obs, consts[CP_EPS], consts[CP_FMAX], axes[CS_FR], axes[CS_MINRES])
     if not normalise(lw, w, ess):
         return -1

@@ -298,9 +298,10 @@ def test_contact_fused_kernel_equals_generic_path_3d():
     assert da["rescues"] == db["rescues"] > 0 and da["resamples"] == db["resamples"] > 0
     assert da["sides"] == db["sides"] and da["sides"][0] in (-1.0, 1.0)
     # the particles go through the same arithmetic in both paths: equal bit for bit. The weights
-    # do not: numpy's np.exp is SIMD code, the kernel's math.exp libm, which differ by an ulp
+    # do not: numpy's np.exp is SIMD code, the kernel's math.exp libm, which differ by an ulp, and a
+    # weight is one exp over the sum of N of them (measured: 1.8e-15 relative at most)
     np.testing.assert_array_equal(a.X, b.X)
-    np.testing.assert_array_max_ulp(a.w, b.w, maxulp=4)
+    np.testing.assert_allclose(a.w, b.w, rtol=1e-14, atol=0)
     # the fused prediction also predicts the friction term; the hinge axis is the same in both
     assert np.allclose(a.predict(1.6, u[-1])[0], b.predict(1.6, u[-1])[0], rtol=1e-12, atol=1e-12)
 

@@ -67,7 +67,8 @@ class ContactModel(Model):
         self.commit_n = int(commit_n)
         self._consts = np.zeros(kernels.CP_SIZE)
         self._consts[:] = (self.eps, self.f_max, self.lag, self.v_slip, self.flip_rate, q_c, q_logk, q_b,
-                           self.q_mu, math.sqrt(self.obs_var), self.obs_mean, self.commit_n, self._normal)
+                           self.q_mu, math.sqrt(self.obs_var), self.obs_mean, self.commit_n, self._normal,
+                           *self.logk_range)
         self._scalar_state = np.zeros(kernels.SC_SIZE)
         ax = self._axis_state = np.zeros((kernels.CS_ROWS, self.dim))
         ax[kernels.CS_FRIC] = self._fric
@@ -133,7 +134,7 @@ class ContactModel(Model):
         n = out.size // 4
         self._observe_input(u, dt)
         kernels.contact_sample(out.reshape(-1, self.dim, 4), *self._walk(dt), rng.standard_normal(3 * n),
-                               rng.random(n))
+                               rng.random(n), *self.logk_range)
         return out
 
     def mean(self, X, dt, u=None):
