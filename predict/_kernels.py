@@ -90,13 +90,20 @@ def cv_sample(X, dt, L, Z, jumps):
             X[i, a, 1] = L[4] * v + L[1] * z0 + L[2] * Z[2 * j + 1]
 
 
+#: the largest cloud whose optimal-proposal draws are moment-matched: at 10,000 particles i.i.d. draws
+#: leave the mean 1 % of a sd off, and the matching's extra pass cost 16 % of the observe
+MATCH_MAX_PARTICLES = 2000
+
+
 @njit(cache=True)
-def match_normal_pairs(Z, start, step, n, w, a):
-    """In place: the n pairs (Z[start + k step], Z[start + k step + 1]) given mean 0 and covariance I
-    exactly under the weights w[:, a] (normalised; an empty w: equal weights), by moment matching
-    (Glasserman 2003, sec. 4.5): a cloud moved by them gets its target's mean and covariance without
-    Monte Carlo error, where 200 i.i.d. draws leave the mean off by 1/sqrt(ESS) of a sd. The pairs'
-    shape stays the draws'. n < 3 or a degenerate draw: left as drawn."""
+def pair_whitening(Z, start, step, n, w, a, out):
+    """Moment matching (Glasserman 2003, sec. 4.5) of the n pairs (Z[start + k step], Z[start + k step
+    + 1]): out = (m0, m1, l00, l10, l11), their mean and the Cholesky factor of their covariance under
+    the weights w[:, a] (normalised; an empty w: equal weights), which `whitened` turns into mean 0 and
+    covariance I exactly. The noise a cloud is moved by then adds no Monte Carlo error to its mean,
+    where N i.i.d. draws leave it about 1/sqrt(ESS) of a sd off. n < 3 or a degenerate draw: the
+    identity (the pairs as drawn)."""
+    out[0], out[1], out[2], out[3], out[4] = 0.0, 0.0, 1.0, 0.0, 1.0
     if n < 3:
         return
     eq = w.shape[0] == 0
@@ -111,13 +118,15 @@ def match_normal_pairs(Z, start, step, n, w, a):
         s01 += wk * z0 * z1
         s11 += wk * z1 * z1
     l00, l10, l11 = chol2(s00 - m0 * m0, s01 - m0 * m1, s11 - m1 * m1)
-    if l00 <= 1e-3 or l11 <= 1e-3:
-        return
-    for k in range(n):
-        j = start + k * step
-        z0 = (Z[j] - m0) / l00
-        Z[j + 1] = (Z[j + 1] - m1 - l10 * z0) / l11
-        Z[j] = z0
+    if l00 > 1e-3 and l11 > 1e-3:
+        out[0], out[1], out[2], out[3], out[4] = m0, m1, l00, l10, l11
+
+
+@njit(cache=True, inline="always")
+def whitened(z0, z1, c):
+    """The pair (z0, z1) under pair_whitening's coefficients c."""
+    u0 = (z0 - c[0]) / c[2]
+    return u0, (z1 - c[1] - c[3] * u0) / c[4]
 
 
 @njit(cache=True)
@@ -127,9 +136,11 @@ def cv_optimal(X, y, L, obs, R, Z, lw, w, ess):
     mean m = (p + g v, e v), nu = y - mean(noise) - m_p, S = Q00 + R, K = Q[:, 0] / S; L = [L00, L10, L11,
     g, e] as cv_sample (Q = L L'); Z: 2*N*A standard normals, in cv_sample's order.
     obs: the noise law's code. A Gaussian's R is its variance and the draw is exact; its weights do not
-    depend on the draw, so they are normalised first (into w, ess; returns normalise's flag) and the
-    draws are moment-matched under them per axis (match_normal_pairs): the new cloud's weighted mean and
-    covariance are then exactly those the weights give the mean transition plus Q - K K' S. For a Gamma
+    depend on the draw, so they are normalised first (into w, ess; returns normalise's flag, False: an
+    axis with no finite weight, left to the caller) and the draws are moment-matched under them per axis
+    (pair_whitening; up to MATCH_MAX_PARTICLES): the new cloud's weighted mean is then exactly the weighted mean transition,
+    and its covariance closer to that plus Q - K K' S (the particles' means and their draws still
+    correlate at random). For a Gamma
     law the draw uses a Gaussian of variance R as the likelihood's stand-in and the weight is corrected
     by p(y | x') / N(y; x'_p + mean, R), so the importance sampling stays exact for the true law; those
     weights depend on the draw, which is therefore left i.i.d., and lw unnormalised."""
@@ -151,15 +162,21 @@ def cv_optimal(X, y, L, obs, R, Z, lw, w, ess):
             lw[i, a] += -0.5 * nu * nu / S - lc
             X[i, a, 0] = m0 + k0 * nu
             X[i, a, 1] = L[4] * X[i, a, 1] + k1 * nu
+    wh = np.empty((A, 5))
+    for a in range(A):
+        wh[a, 0], wh[a, 1], wh[a, 2], wh[a, 3], wh[a, 4] = 0.0, 0.0, 1.0, 0.0, 1.0
     if not gamma:
         if not normalise(lw, w, ess):
             return False
         for a in range(A):
-            match_normal_pairs(Z, 2 * a, 2 * A, N, w, a)
+            # also at an ESS near 1: the heavy particle's draw goes to 0, its exact mean, and the light
+            # ones' large draws keep the weighted covariance I (the refresh then redraws from it)
+            if N <= MATCH_MAX_PARTICLES:
+                pair_whitening(Z, 2 * a, 2 * A, N, w, a, wh[a])
     for i in range(N):
         for a in range(A):
             j = i * A + a
-            z0, z1 = Z[2 * j], Z[2 * j + 1]
+            z0, z1 = whitened(Z[2 * j], Z[2 * j + 1], wh[a])
             X[i, a, 0] += c00 * z0
             X[i, a, 1] += c10 * z0 + c11 * z1
             if gamma:
@@ -222,18 +239,19 @@ def contact_force(side, c, logk, b, u, eps, fmax, fr):
 
 
 @njit(cache=True)
-def contact_sample(X, sq, pflip, Z, U, lo, hi):
+def contact_sample(X, sq, pflip, Z, U, lo, hi, fric):
     """In place: Gaussian random walks (sq: (A, 3) sds per axis; Z: >= 3*N*A normals); side redrawn
     where U < pflip[axis] (U/pflip is uniform given U < pflip, so the same uniform picks the new side).
-    A hinge's log k walks within its prior [lo, hi], reflected at the ends; mu (the log-k slot of a
-    friction axis) is kept >= 0."""
+    log k walks within its prior [lo, hi], reflected at the ends, on every axis but a friction axis
+    (fric[a] != 0), whatever the particle's side: a level may become a hinge by a flip or a commit.
+    On a friction axis the slot holds mu, whose sign contact_force drops."""
     N, A, _ = X.shape
     for i in range(N):
         for a in range(A):
             j = i * A + a
             X[i, a, 1] += sq[a, 0] * Z[3 * j]
             lk = X[i, a, 2] + sq[a, 1] * Z[3 * j + 1]
-            if X[i, a, 0] != 0.0:
+            if fric[a] == 0.0:
                 lk = reflect(lk, lo, hi)
             X[i, a, 2] = lk
             X[i, a, 3] += sq[a, 2] * Z[3 * j + 2]
@@ -468,11 +486,13 @@ def gaussian_refresh(X, lw, w, ess, thr, Z):
     """Resampling by moment matching (the Gaussian particle filter, Kotecha & Djuric 2003), in place:
     on each axis whose ESS < thr*N the particles are redrawn from the Gaussian with the weighted
     cloud's mean and covariance (2 states), at equal weights, with moment-matched draws
-    (match_normal_pairs): exactly that mean and covariance. Where the cloud is near Gaussian this
+    (pair_whitening): exactly that mean and covariance, the particles all starting from one point.
+    Where the cloud is near Gaussian this
     keeps its spread, which duplicating a few heavy particles loses when a sharp likelihood meets a
     fast move. Z: 2*N*(number of low axes) standard normals; returns that number."""
     N, A, _ = X.shape
     count = 0
+    wh = np.empty(5)
     for a in range(A):
         if ess[a] >= thr * N:
             continue
@@ -487,11 +507,12 @@ def gaussian_refresh(X, lw, w, ess, thr, Z):
             c01 += w[i, a] * d0 * d1
             c11 += w[i, a] * d1 * d1
         l00, l10, l11 = chol2(c00, c01, c11)
-        match_normal_pairs(Z, 2 * count * N, 2, N, w[:0], a)
+        pair_whitening(Z, 2 * count * N, 2, N, w[:0], a, wh)
         for i in range(N):
             j = 2 * (count * N + i)
-            X[i, a, 0] = m0 + l00 * Z[j]
-            X[i, a, 1] = m1 + l10 * Z[j] + l11 * Z[j + 1]
+            z0, z1 = whitened(Z[j], Z[j + 1], wh)
+            X[i, a, 0] = m0 + l00 * z0
+            X[i, a, 1] = m1 + l10 * z0 + l11 * z1
         uniform_axis(lw, w, ess, a)
         count += 1
     return count
@@ -542,7 +563,7 @@ def contact_observe(state, X, lw, w, ess, dt, y, u, axes, scalars, consts, obs, 
     fill_normal(state, Z)
     U = np.empty(n)
     fill_uniform(state, U)
-    contact_sample(X, sq, pflip, Z, U, consts[CP_LOGK_LO], consts[CP_LOGK_HI])
+    contact_sample(X, sq, pflip, Z, U, consts[CP_LOGK_LO], consts[CP_LOGK_HI], axes[CS_FRIC])
     contact_loglik(X, y, axes[CS_UEFF], lw, obs, consts[CP_EPS], consts[CP_FMAX], axes[CS_FR], axes[CS_MINRES])
     if not normalise(lw, w, ess):
         return -1

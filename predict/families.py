@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -191,17 +192,22 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--kind", choices=("motion", "contact", "tremor"), default="motion")
     ap.add_argument("--seeds", type=int, nargs=2, default=(1000, 1009), metavar=("FIRST", "LAST"))
     ap.add_argument("--particles", type=int, default=200)
-    ap.add_argument("--duration", type=_positive_seconds, default=None,
-                    help="stream length in s (default: the family's, motion 20, contact 8)")
+    ap.add_argument("--duration", type=_stream_seconds, default=None,
+                    help=f"stream length in s, at least {MIN_DURATION:g} (default: the family's, motion and "
+                         "tremor 20, contact 8)")
 
 
-def _positive_seconds(text: str) -> float:
+#: the shortest stream worth scoring: score() skips its first second (warm-up), and the delays come on top
+MIN_DURATION = 2.0
+
+
+def _stream_seconds(text: str) -> float:
     try:
         value = float(text)
     except ValueError:
         value = math.nan
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"need a duration > 0 s, got {text}")
+    if not (math.isfinite(value) and value >= MIN_DURATION):
+        raise argparse.ArgumentTypeError(f"need a duration of at least {MIN_DURATION:g} s, got {text}")
     return value
 
 
@@ -231,6 +237,10 @@ def run(a: argparse.Namespace) -> int:
             rows.append((seed, pf / kf, s.info))
             print(f"seed {seed}: PF {pf * 1e3:.3g} mm, best CV-KF {kf * 1e3:.3g} mm (q {q:g}), hold "
                   f"{hold * 1e3:.3g} mm; PF/KF {pf / kf:.2f}, PF/hold {pf / hold:.2f}  {s.info}")
+    if not rows:
+        print(f"python -m predict families: no stream of seeds {a.seeds[0]}-{a.seeds[1]} had a contact",
+              file=sys.stderr)
+        return 2
     r = np.array([x[1] for x in rows])
     print(f"{a.kind}: ratio median {np.median(r):.2f}, max {r.max():.2f} over {len(r)} seeds")
     return 0

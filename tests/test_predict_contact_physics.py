@@ -66,18 +66,25 @@ def test_contact_onset_bounded_by_stiffness_prior():
 
 def test_the_stiffness_walk_stays_within_its_prior():
     """A 300 N/m wall seen with a prior of 400-2,000 N/m: the data pull log k down, but a hinge's
-    stiffness walks only within [k_min, k_max], reflected at the ends, on the fused and the
-    model-method paths alike (free to leave it, the walk let lee2010's PF settle on a 25 N/m line
-    through a wall it had placed 5 cm off, at 1.7x the error of one that stayed)."""
+    stiffness walks only within [k_min, k_max], reflected at the ends, after every sample, on the fused
+    and the model-method paths alike, also where levels become hinges by side flips (free to leave it,
+    the walk let lee2010's PF settle on a 25 N/m line through a wall it had placed 6 cm off)."""
     t, u, f, y = _presses(4)
+    lo, hi = 400.0 * (1 - 1e-9), 2000.0 * (1 + 1e-9)
     for fused in (True, False):
-        p = predict.make("pf", model="contact", seed=2, k_min=400.0, k_max=2000.0, q_logk=1.0)
-        p._use_fast = fused
-        _run(p, t, u, y)
-        hinge = p.X[..., 0] != 0
-        k = np.exp(p.X[..., 2][hinge])
-        assert hinge.any() and 400.0 * (1 - 1e-9) <= k.min() and k.max() <= 2000.0 * (1 + 1e-9), (fused, k.min(), k.max())
-        assert k.min() < 450.0                 # the data did pull it to the bound: the test is not vacuous
+        for flip_rate in (0.0, 2.0):
+            p = predict.make("pf", model="contact", seed=2, k_min=400.0, k_max=2000.0, q_logk=1.0,
+                             flip_rate=flip_rate)
+            p._use_fast = fused
+            lowest = math.inf
+            for i in range(60, t.size):
+                p.observe(t[i - 60], [y[i - 60]], [u[i - 60]])
+                hinge = p.X[..., 0] != 0
+                if hinge.any():
+                    k = np.exp(p.X[..., 2][hinge])
+                    assert lo <= k.min() and k.max() <= hi, (fused, flip_rate, t[i - 60], k.min(), k.max())
+                    lowest = min(lowest, k.min())
+            assert lowest < 450.0, lowest            # the data did pull k to the bound: not vacuous
 
 
 def test_contact_friction_axis_follows_sliding_direction():

@@ -309,7 +309,7 @@ def test_a_flat_or_exact_contact_force_fits_to_finite_numbers():
 
 def test_the_family_harness_takes_a_stream_length_and_refuses_a_bad_one(capsys, monkeypatch):
     """`python -m predict families --duration S` scores streams of that length (the docs' 8 s figures);
-    a length that is not a positive number is a usage error, exit 2."""
+    a length that leaves nothing to score after the warm-up is a usage error, exit 2."""
     from predict import families
     ends, drawn = [], families.motion_stream
 
@@ -322,8 +322,8 @@ def test_the_family_harness_takes_a_stream_length_and_refuses_a_bad_one(capsys, 
     assert len(ends) == 1 and 3.9 < ends[0] < 4.0, ends
     out = capsys.readouterr().out
     assert "seed 2000: PF" in out and "over 1 seeds" in out
-    for bad in ("0", "-1", "nan", "abc"):
+    for bad in ("0", "0.005", "-1", "nan", "abc"):
         with pytest.raises(SystemExit) as exc:
             families.main(["--duration", bad])
         assert exc.value.code == 2
-        assert "need a duration > 0 s" in capsys.readouterr().err
+        assert "need a duration of at least 2 s" in capsys.readouterr().err

@@ -323,10 +323,10 @@ def test_kld_count_follows_the_spread_of_the_propagated_candidates():
 
 def test_the_optimal_proposal_follows_the_exact_posterior_where_the_prior_degenerates():
     """A linear-Gaussian stream whose noise (0.05 mm) is far below a step's spread (0.6 mm): the exact
-    posterior is the KF's. Drawn from p(x' | x, y) (with moment-matched resampling) the PF's 0.1 s
-    prediction stays within 1/sqrt(N) of the KF's posterior sd of the KF's: i.i.d. draws alone would put
-    each step's mean that far off (the cloud's mean of N draws), moment-matched draws do not; drawn from
-    the prior (the paper's bootstrap), most particles miss each sample and it wanders further still."""
+    posterior is the KF's. Drawn from p(x' | x, y) with moment-matched draws, the PF's 0.1 s prediction
+    stays within 1/sqrt(N) posterior sds of the KF's (RMS): i.i.d. draws alone put each step's mean
+    about that far off (the mean of N draws), matched ones do not; drawn from the prior (the paper's
+    bootstrap), most particles miss each sample and it wanders further still."""
     rng = np.random.default_rng(5)
     q, sigma, dt, n = 1.0, 5e-5, 0.01, 1500
     x, v = np.zeros(n), 0.0

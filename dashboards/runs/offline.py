@@ -284,8 +284,9 @@ def ratios_to_hold(runs) -> dict:
 
 
 def motion_pf_to_kf(runs) -> list:
-    """Each run's slave motion PF full-delay RMSE over its KF's, on the same samples (the docs' "motion
-    PF at least as good as the KF"); empty when the slave did not run both."""
+    """Each run's slave motion PF full-delay RMSE over its KF's, on the same samples (where the two share
+    a linear-Gaussian model the KF is exact, so this is the PF's Monte Carlo cost); empty when the slave
+    did not run both."""
     preds = [x["slave"]["predictors"] for x in runs]
     if not all("pf" in p and "kf" in p for p in preds):
         return []

@@ -134,7 +134,7 @@ class ContactModel(Model):
         n = out.size // 4
         self._observe_input(u, dt)
         kernels.contact_sample(out.reshape(-1, self.dim, 4), *self._walk(dt), rng.standard_normal(3 * n),
-                               rng.random(n), *self.logk_range)
+                               rng.random(n), *self.logk_range, self._axis_state[kernels.CS_FRIC])
         return out
 
     def mean(self, X, dt, u=None):

@@ -73,7 +73,8 @@ class MotionModel(Model):
 
     def propose(self, rng, X, dt, y, lw):
         """The optimal proposal's draw and weight update (kernels.cv_optimal): the generic PF path's
-        counterpart of the fused step (the same draws)."""
+        counterpart of the fused step (the same draws). With a Gaussian law lw comes back normalised;
+        an axis with no finite weight comes back undrawn, which the PF's own check re-initialises."""
         out = np.array(X, dtype=float, order="C")
         kernels.cv_optimal(out, np.asarray(y, dtype=float), self._mats(dt)[2], self._obs, self.proposal_var,
                            rng.standard_normal(out.size), lw, np.empty(lw.shape), np.empty(lw.shape[1]))
