@@ -137,13 +137,13 @@ def cv_optimal(X, y, L, obs, R, Z, lw, w, ess):
     g, e] as cv_sample (Q = L L'); Z: 2*N*A standard normals, in cv_sample's order.
     obs: the noise law's code. A Gaussian's R is its variance and the draw is exact; its weights do not
     depend on the draw, so they are normalised first (into w, ess; returns normalise's flag, False: an
-    axis with no finite weight, left to the caller) and the draws are moment-matched under them per axis
-    (pair_whitening; up to MATCH_MAX_PARTICLES): the new cloud's weighted mean is then exactly the weighted mean transition,
-    and its covariance closer to that plus Q - K K' S (the particles' means and their draws still
-    correlate at random). For a Gamma
-    law the draw uses a Gaussian of variance R as the likelihood's stand-in and the weight is corrected
-    by p(y | x') / N(y; x'_p + mean, R), so the importance sampling stays exact for the true law; those
-    weights depend on the draw, which is therefore left i.i.d., and lw unnormalised."""
+    axis with no finite weight, left to the caller) and, up to MATCH_MAX_PARTICLES, the draws are
+    moment-matched under them per axis (pair_whitening): the new cloud's weighted mean is then exactly
+    the weighted mean transition, its covariance closer to that plus Q - K K' S (the particles' means
+    and their draws still correlate at random). For a Gamma law the draw uses a Gaussian of variance R
+    as the likelihood's stand-in and the weight is corrected by p(y | x') / N(y; x'_p + mean, R), so the
+    importance sampling stays exact for the true law; those weights depend on the draw, which is
+    therefore left i.i.d., and lw unnormalised."""
     N, A, _ = X.shape
     q00 = L[0] * L[0]
     q01 = L[1] * L[0]
@@ -162,16 +162,16 @@ def cv_optimal(X, y, L, obs, R, Z, lw, w, ess):
             lw[i, a] += -0.5 * nu * nu / S - lc
             X[i, a, 0] = m0 + k0 * nu
             X[i, a, 1] = L[4] * X[i, a, 1] + k1 * nu
-    wh = np.empty((A, 5))
-    for a in range(A):
-        wh[a, 0], wh[a, 1], wh[a, 2], wh[a, 3], wh[a, 4] = 0.0, 0.0, 1.0, 0.0, 1.0
+    wh = np.zeros((A, 5))                  # per axis pair_whitening's coefficients; the identity:
+    wh[:, 2] = 1.0
+    wh[:, 4] = 1.0
     if not gamma:
         if not normalise(lw, w, ess):
             return False
-        for a in range(A):
+        if N <= MATCH_MAX_PARTICLES:
             # also at an ESS near 1: the heavy particle's draw goes to 0, its exact mean, and the light
             # ones' large draws keep the weighted covariance I (the refresh then redraws from it)
-            if N <= MATCH_MAX_PARTICLES:
+            for a in range(A):
                 pair_whitening(Z, 2 * a, 2 * A, N, w, a, wh[a])
     for i in range(N):
         for a in range(A):
@@ -487,9 +487,9 @@ def gaussian_refresh(X, lw, w, ess, thr, Z):
     on each axis whose ESS < thr*N the particles are redrawn from the Gaussian with the weighted
     cloud's mean and covariance (2 states), at equal weights, with moment-matched draws
     (pair_whitening): exactly that mean and covariance, the particles all starting from one point.
-    Where the cloud is near Gaussian this
-    keeps its spread, which duplicating a few heavy particles loses when a sharp likelihood meets a
-    fast move. Z: 2*N*(number of low axes) standard normals; returns that number."""
+    Where the cloud is near Gaussian this keeps its spread, which duplicating a few heavy particles
+    loses when a sharp likelihood meets a fast move. Z: 2*N*(number of low axes) standard normals;
+    returns that number."""
     N, A, _ = X.shape
     count = 0
     wh = np.empty(5)
