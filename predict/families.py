@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import make
+from . import defaults, make
 from .metrics import diff_noise_sd
 
 TICK = 2e-3        # scored every 2 ms (the predictors run at the receiver's 1 kHz; 500 Hz is plenty to score)
@@ -192,6 +192,9 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--kind", choices=("motion", "contact", "tremor"), default="motion")
     ap.add_argument("--seeds", type=int, nargs=2, default=(1000, 1009), metavar=("FIRST", "LAST"))
     ap.add_argument("--particles", type=int, default=200)
+    ap.add_argument("--start", choices=("none", "defaults"), default="none",
+                    help="what the calibrating PF begins with: nothing (the replay's way), or the calibrated "
+                         "defaults the live master and slave begin with (predict/defaults.py)")
     ap.add_argument("--duration", type=_stream_seconds, default=None,
                     help=f"stream length in s, at least {MIN_DURATION:g} (default: the family's, motion and "
                          "tremor 20, contact 8)")
@@ -215,6 +218,8 @@ def run(a: argparse.Namespace) -> int:
     """Score the defaults on each seed of the family and print one line per seed and the summary."""
     rows = []
     length = {} if a.duration is None else {"duration": a.duration}
+    model = "contact" if a.kind == "contact" else "motion"
+    start = {"start": dict(defaults.MODELS[model])} if a.start == "defaults" else {}
     for seed in range(a.seeds[0], a.seeds[1] + 1):
         if a.kind == "contact":
             s = contact_stream(seed, **length)
@@ -222,8 +227,8 @@ def run(a: argparse.Namespace) -> int:
             if not math.isfinite(learned):
                 print(f"seed {seed}: no contact in this stream")
                 continue
-            pf = score(make("pf", model="contact", dim=3, particles=a.particles, seed=seed, calibrate=True), s,
-                       warmup=learned)
+            pf = score(make("pf", model="contact", dim=3, particles=a.particles, seed=seed, calibrate=True,
+                            **start), s, warmup=learned)
             rls = score(make("rls", model="contact", dim=3), s, warmup=learned)
             hold = score(make("hold", dim=3), s, warmup=learned)
             rows.append((seed, pf / hold, s.info))
@@ -231,7 +236,7 @@ def run(a: argparse.Namespace) -> int:
                   f"{rls:.3g} N, hold {hold:.3g} N; PF/hold {pf / hold:.2f}, RLS/hold {rls / hold:.2f}  {s.info}")
         else:
             s = motion_stream(seed, tremor_only=a.kind == "tremor", **length)
-            pf = score(make("pf", model="motion", dim=3, particles=a.particles, seed=seed, calibrate=True), s)
+            pf = score(make("pf", model="motion", dim=3, particles=a.particles, seed=seed, calibrate=True, **start), s)
             hold = score(make("hold", dim=3), s)
             kf, q = best_cv_kf(s)
             rows.append((seed, pf / kf, s.info))

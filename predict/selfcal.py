@@ -37,6 +37,10 @@ FIRST_GUESS = {"contact": {k: v for k, v in defaults.CONTACT.items() if k not in
 #: the dynamics' fitted parameters that the final prediction error counts (r = q / sigma^2 and tau_v;
 #: sigma is the errors' scale)
 FITTED_DYNAMICS = 2
+#: a contact fit's misfit may exceed the start's likelihood width by this factor (SelfCalibrating._start_holds)
+AGREE_WIDTH = 2.0
+#: a force whose hinge misfit is within this factor of the sensor's noise is an exact hinge of its input
+EXACT_HINGE = 1.25
 #: the parameters each model's fit provides
 FITTED = {"motion": ("q", "tau_v", "sigma", "obs_noise"), "force": ("q", "tau_v", "sigma", "obs_noise", "side"),
           "contact": ("side", "sigma", "k_min", "k_max", "f_max", "eps", "q_c", "q_b")}
@@ -242,6 +246,8 @@ class SelfCalibrating(Predictor):
             return keep                        # no contact in the samples: nothing to say against the model in
                                                # use (a free-space noise level is no contact model's width)
         keep["contact_seen"] = got.pop("contact", self.contact_seen)
+        if self.model == "contact" and not self.params and self._start_holds(got, sign):
+            return keep                        # the data agree with the start's scene: it stands
         new = {k: v for k, v in got.items() if k in FITTED[self.model] and k not in self.fixed}
         if self.model == "contact" and "side" in new and "side" in self.params:
             # a contact axis once found stays one (a window may hold too little of it to show again)
@@ -254,7 +260,7 @@ class SelfCalibrating(Predictor):
         """A filter with the decision's parameters that has seen ``hist`` (None: nothing to rebuild)."""
         if decision["params"] is None:
             return None
-        inner = self._build_fn(**{**self.start, **self.fixed, **decision["params"]})
+        inner = self._build_fn(**{**self._base(), **self.fixed, **decision["params"]})
         if self.model != "contact":            # dynamics forget their start: the last samples bring them up to date
             hist = list(hist)[-REPLAY_DYNAMICS:]
         for ts, yy, uu, _ in hist:             # the recent samples, into the rebuilt filter
@@ -298,11 +304,50 @@ class SelfCalibrating(Predictor):
         except (ValueError, KeyError, ZeroDivisionError):
             return True
 
+    def _base(self) -> dict:
+        """What a fit's parameters are put on: the start, or where the start is a contact scene (which a
+        fit replaces only when it contradicts it), the first guess: the scene's parameters that no fit
+        provides go with it (lee2010's input lead is its slave's controller; kept on the contact
+        families' seeds 3000-3005 it gave 0.17-0.54 x hold-last, median 0.33, against 0.08)."""
+        if self.model == "contact" and "side" in self.start:
+            return {k: v for k, v in FIRST_GUESS["contact"].items() if k not in self.fixed}
+        return self.start
+
+    def _start_holds(self, got: dict, sign: float) -> bool:
+        """Whether a contact fit agrees with a start that describes a scene (one with contact sides, as
+        the calibrated defaults the live master begins with): the same sign convention, the main contact
+        on one of the start's hinge axes (on its side, where the start fixes one) and any other on a hinge
+        or a friction axis of the start (a tangential force that grows with the press reads as a line
+        too), the fit's stiffness range meeting the start's, no force
+        beyond its cap (by more than 3 noise sds), and a likelihood width no narrower than the sensor's noise
+        nor AGREE_WIDTH times the fit's misfit, and agreeing with the fit on whether the force is an exact
+        hinge of u (a misfit within EXACT_HINGE of the noise) or a hinge seen through a lagging arm. The
+        width is not compared more closely: a first fit's misfit, from a few hundred correlated samples
+        of one press, comes out at a third of what many presses show (lee2010: 0.54 against 1.6 N).
+        While it does, the start stands: a fit of the first presses does not match a calibration made
+        on many runs of that scene (lee2010, fresh seeds 200-209, closed loop: 0.545 x hold-last adopting
+        the fit, 0.494 keeping the calibrated start). The first fit that contradicts it replaces it."""
+        st = {**self._model_defaults(), **self.start, **self.fixed}
+        if "side" not in self.start or sign != self.sign:
+            return False
+        start_side, main = st["side"], got["axis"]
+        if start_side[main] == 0 or start_side[main] * got["side"][main] < 0:
+            return False                       # the main contact is on an axis, or a side, the start has none on
+        for s0, s1 in zip(start_side, got["side"]):
+            if s1 != 0 and s0 == 0 and not st["friction"]:
+                return False                   # another contact axis, where the start has no friction to read it
+        spread = fit.STIFFNESS_SPREAD          # the fit's own stiffness prior spans this factor either way
+        return (st["k_min"] / spread <= got["stiffness"] <= st["k_max"] * spread
+                and got["peak"] <= st["f_max"] + 3 * got["noise"]
+                and got["noise"] <= st["sigma"] and got["sigma"] <= AGREE_WIDTH * st["sigma"]
+                and (st["sigma"] <= EXACT_HINGE * got["noise"]) == (got["sigma"] <= EXACT_HINGE * got["noise"]))
+
     def _model_defaults(self) -> dict:
+        """The model constructor's defaults of the parameters that decide between fits."""
         from .models import MODELS
         import inspect
         sig = inspect.signature(MODELS[self.model].__init__).parameters
-        return {k: sig[k].default for k in ("q", "tau_v", "sigma") if k in sig}
+        return {k: sig[k].default for k in ("q", "tau_v", "sigma", "k_min", "k_max", "f_max", "side", "friction") if k in sig}
 
     def _same_law(self, a, b) -> bool:
         """Whether two fitted noise laws (None: Gaussian) are alike: the same kind, shapes within

@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from predict import make
+from predict import defaults, make
 from predict.families import best_cv_kf, contact_stream, motion_stream, score
 from predict.fit import fit_contact, fit_dynamics
 
@@ -327,3 +327,44 @@ def test_the_family_harness_takes_a_stream_length_and_refuses_a_bad_one(capsys, 
             families.main(["--duration", bad])
         assert exc.value.code == 2
         assert "need a duration of at least 2 s" in capsys.readouterr().err
+
+
+def _scene_start(s) -> dict:
+    """A contact start that describes stream ``s``'s scene as the calibrated defaults describe lee2010's:
+    its contact axis (side learned), a stiffness range around its wall, a cap above its peak, its noise
+    as the likelihood width, lee2010's input lead."""
+    side = [0.0, 0.0, 0.0]
+    side[s.info["axis"]] = math.nan
+    k = s.info["stiffness"]
+    return {**defaults.CONTACT, "side": tuple(side), "k_min": k / 2, "k_max": k * 2,
+            "f_max": 1.5 * s.info["peak_n"], "sigma": 1.1 * s.info["sigma"]}
+
+
+@pytest.mark.parametrize("contradiction", [None, "sign", "stiffness", "axis", "width"])
+def test_a_contact_start_stands_while_the_stream_agrees_with_it(contradiction):
+    """A start that describes the scene (as the live master's calibrated defaults describe lee2010's)
+    stands through every fit while the stream agrees with it; a stream that contradicts it -- the
+    other sign convention, a wall 10x stiffer, contact on another axis, a force that is an exact
+    hinge where the start expects a lagging arm's misfit -- has the first contact fit replace it,
+    and with it the start's input lead, which no fit provides."""
+    seed, k = 3002, contact_stream(3002).info["stiffness"]    # the same draws in every variant below
+    s = contact_stream(seed, stiffness=k, sign=1.0)
+    start = _scene_start(s)
+    if contradiction == "sign":
+        s = contact_stream(seed, stiffness=k, sign=-1.0)
+    elif contradiction == "stiffness":
+        s = contact_stream(seed, stiffness=10 * k, sign=1.0)
+    elif contradiction == "axis":
+        start["side"] = start["side"][1:] + start["side"][:1]
+    elif contradiction == "width":
+        start["sigma"] = 4 * s.info["sigma"]
+    p = make("pf", model="contact", dim=3, seed=seed, calibrate=True, start=start)
+    score(p, s, warmup=s.info["first_contact_s"] + 1.0)
+    assert p.contact_seen and p.fits >= 3, (p.fits, p.contact_seen)
+    if contradiction is None:
+        assert p.params == {} and p.refits_applied == 0, p.params
+        assert p.inner.model.lag == start["lag"]
+    else:
+        assert p.refits_applied >= 1 and p.sign == s.info["sign"], (p.params, p.sign)
+        assert p.params["side"][s.info["axis"]] == s.info["side"]
+        assert p.inner.model.lag == 0.0                 # the start's lead went with its scene
