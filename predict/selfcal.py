@@ -315,22 +315,25 @@ class SelfCalibrating(Predictor):
 
     def _start_holds(self, got: dict, sign: float) -> bool:
         """Whether a contact fit agrees with a start that describes a scene (one with contact sides, as
-        the calibrated defaults the live master begins with): the same sign convention, the main contact
-        on one of the start's hinge axes (on its side, where the start fixes one) and any other on a hinge
-        or a friction axis of the start (a tangential force that grows with the press reads as a line
-        too), the fit's stiffness range meeting the start's, no force
-        beyond its cap (by more than 3 noise sds), and a likelihood width no narrower than the sensor's noise
-        nor AGREE_WIDTH times the fit's misfit, and agreeing with the fit on whether the force is an exact
-        hinge of u (a misfit within EXACT_HINGE of the noise) or a hinge seen through a lagging arm. The
-        width is not compared more closely: a first fit's misfit, from a few hundred correlated samples
-        of one press, comes out at a third of what many presses show (lee2010: 0.54 against 1.6 N).
-        While it does, the start stands: a fit of the first presses does not match a calibration made
-        on many runs of that scene (lee2010, fresh seeds 200-209, closed loop: 0.545 x hold-last adopting
-        the fit, 0.494 keeping the calibrated start). The first fit that contradicts it replaces it."""
+        the calibrated defaults the live master begins with). It agrees when it has the same sign
+        convention; its main contact is on one of the start's hinge axes (on its side, where the start
+        fixes one) and any other on a hinge or a friction axis of the start (a tangential force that
+        grows with the press reads as a line too); its stiffness range meets the start's; no force
+        passes the start's cap by more than 3 noise sds; the start's likelihood width is no narrower
+        than the sensor's noise nor than the fit's misfit / AGREE_WIDTH; and both say the same about
+        whether the force is an exact hinge of u (a misfit within EXACT_HINGE of the noise) or a hinge
+        seen through a lagging arm. The width is not compared more closely: a first fit's misfit, from
+        a few hundred correlated samples of one press, comes out at a third of what many presses show
+        (lee2010: 0.54 against 1.6 N).
+        While it agrees the start stands: a fit of the first presses does not match a calibration made
+        on many runs of that scene (lee2010, fresh seeds 200-209, closed loop: 0.540 x hold-last
+        adopting the first fit, 0.499 keeping the agreeing start). The first fit that contradicts it
+        replaces it."""
         st = {**self._model_defaults(), **self.start, **self.fixed}
         if "side" not in self.start or sign != self.sign:
             return False
-        start_side, main = st["side"], got["axis"]
+        start_side = np.broadcast_to(np.asarray(st["side"], dtype=float), (self.dim,))
+        main = got["axis"]
         if start_side[main] == 0 or start_side[main] * got["side"][main] < 0:
             return False                       # the main contact is on an axis, or a side, the start has none on
         for s0, s1 in zip(start_side, got["side"]):
