@@ -116,6 +116,8 @@ class SelfCalibrating(Predictor):
         self.refit_s, self.relative_change = float(refit_s), float(relative_change)
         start = FIRST_GUESS.get(model) if start is None else start
         self.start = {k: v for k, v in (start or {}).items() if k not in self.fixed}
+        # a contact start with sides describes a scene: it stands while the fits agree with it
+        self._scene_start = model == "contact" and "side" in self.start
         self.params: dict = {}                 # the fitted ones in use
         self.sign = 1.0                        # contact: -1 when the sensor reports the force by the tip
         self.contact_seen = False              # contact: a fit has seen the force follow the input
@@ -246,7 +248,7 @@ class SelfCalibrating(Predictor):
             return keep                        # no contact in the samples: nothing to say against the model in
                                                # use (a free-space noise level is no contact model's width)
         keep["contact_seen"] = got.pop("contact", self.contact_seen)
-        if self.model == "contact" and not self.params and self._start_holds(got, sign):
+        if self._scene_start and not self.params and self._start_holds(got, sign):
             return keep                        # the data agree with the start's scene: it stands
         new = {k: v for k, v in got.items() if k in FITTED[self.model] and k not in self.fixed}
         if self.model == "contact" and "side" in new and "side" in self.params:
@@ -309,7 +311,7 @@ class SelfCalibrating(Predictor):
         fit replaces only when it contradicts it), the first guess: the scene's parameters that no fit
         provides go with it (lee2010's input lead is its slave's controller; kept on the contact
         families' seeds 3000-3005 it gave 0.17-0.54 x hold-last, median 0.33, against 0.08)."""
-        if self.model == "contact" and "side" in self.start:
+        if self._scene_start:
             return {k: v for k, v in FIRST_GUESS["contact"].items() if k not in self.fixed}
         return self.start
 
@@ -330,7 +332,7 @@ class SelfCalibrating(Predictor):
         adopting the first fit, 0.499 keeping the agreeing start). The first fit that contradicts it
         replaces it."""
         st = {**self._model_defaults(), **self.start, **self.fixed}
-        if "side" not in self.start or sign != self.sign:
+        if sign != self.sign:
             return False
         start_side = np.broadcast_to(np.asarray(st["side"], dtype=float), (self.dim,))
         main = got["axis"]
