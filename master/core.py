@@ -696,4 +696,7 @@ class MasterCore:
                        "stale_rendered_max_n": self.stale_rendered_max,
                        "max_rendered_n": self.max_rendered},
             "pf": pf,
+            # what the replica of a calibrating slave's command fitted (it should adopt what the slave does)
+            **({"replica": {k: v for k, v in self.replica.diagnostics().items()
+                            if k in ("fits", "refits_applied", "fitted")}} if self.cfg.slave_calibrates else {}),
         }

@@ -117,8 +117,9 @@ class PredictorBank:
             p.reset()
 
     def warm_up(self, value=None, u=None) -> None:
-        """Exercise every code path once, then reset: JIT compilation and first-call costs
-        happen here, before a 1 kHz loop starts, not on its first samples."""
+        """Exercise every code path once, then reset, and wait for the fitting processes of background
+        self-calibration: JIT compilation and first-call costs happen here, before a 1 kHz loop
+        starts, not on its first samples."""
         y = np.zeros(self.dim) if value is None else np.asarray(value, dtype=float)
         u0 = np.zeros(self.dim) if u is None else u
         # jumps of a unit make the weights degenerate, so resampling is compiled too
@@ -127,6 +128,9 @@ class PredictorBank:
             self.predict_all(i * 1e-3 + 0.1, u=u0)
         self.reset()
         self.accepted = self.ignored = 0
+        if any(getattr(p, "background", False) for p in self.predictors.values()):
+            from .selfcal import wait_for_fitting
+            wait_for_fitting()             # their fitting processes ready, before the loop needs them
 
     def diagnostics(self, name: str) -> dict:
         return self.predictors[name].diagnostics()

@@ -12,14 +12,21 @@ Parameters the user fixed are never refitted.
 from __future__ import annotations
 
 import collections
+import logging
 import math
 import os
+import pickle
+import subprocess
+import sys
 import threading
 
 import numpy as np
 
 from . import defaults, fit
 from .base import Predictor
+
+log = logging.getLogger(__name__)
+_PACKAGE_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 #: samples before the first fit (fit.MIN_SAMPLES targets plus the filter's start)
 FIRST_FIT = 25
@@ -52,20 +59,26 @@ _FITS: collections.OrderedDict = collections.OrderedDict()
 _FITS_KEPT = 8
 
 
-def _fitted(model: str, hist, t, y, a) -> dict | None:
-    """The model's fit of the samples (a fresh dict), or None while there are too few."""
+def _fit_samples(model: str, t, y, a, u) -> dict | None:
+    """The model's fit of the samples, or None while there are too few (pure: it runs inline, or in
+    the model's fitting process)."""
+    try:
+        if model == "contact":
+            return None if u is None else fit.fit_contact(y, u)
+        if model == "force":
+            return fit.fit_force(t, y, a)
+        return fit.fit_dynamics(t, y, a)
+    except ValueError:                         # too few samples yet
+        return None
+
+
+def _fitted(model: str, hist, t, y, a, elsewhere: bool = False) -> dict | None:
+    """The model's fit of the samples (a fresh dict), or None while there are too few; ``elsewhere``:
+    made in the model's fitting process (the calling thread waits without the GIL)."""
     key = (model, len(hist), t[0], t[-1], float(a.sum()), float(y.sum()), y[-1].tobytes(), hist[-1][2] is None)
     if key not in _FITS:
-        try:
-            if model == "contact":
-                got = None if hist[0][2] is None else fit.fit_contact(y, np.array([h[2] for h in hist]))
-            elif model == "force":
-                got = fit.fit_force(t, y, a)
-            else:
-                got = fit.fit_dynamics(t, y, a)
-        except ValueError:                     # too few samples yet
-            got = None
-        _FITS[key] = got
+        u = np.array([h[2] for h in hist]) if model == "contact" and hist[0][2] is not None else None
+        _FITS[key] = (_fit_elsewhere if elsewhere else _fit_samples)(model, t, y, a, u)
         while len(_FITS) > _FITS_KEPT:
             _FITS.popitem(last=False)
     got = _FITS[key]
@@ -76,21 +89,116 @@ def _fitted(model: str, hist, t, y, a) -> dict | None:
 #: per fit on a 5 s lee2010 run (fit + rebuilt filter): contact 16 ms, motion 10-20 ms, force 60 ms (1 kHz
 #: dynamics); on one shared thread a contact fit queued behind a bank's force fits landed 1.5-3 s late live
 _REFIT_THREADS: dict = {}
+#: ... and has the fits made in the process's fitting process (FitProcess, one per process: a contact
+#: fit waits at most for a running force fit there, tens of ms). Made on the refit thread, a force fit
+#: took 44-88 ms of the loop process's CPU, most of it holding the GIL; now the thread waits for the
+#: process without it and spends at most 13 ms of CPU per fit, on arrays, the decision and the rebuilt
+#: filter (thread CPU time, lee2010 live master, seed 0: 0.1 s in a 5 s run)
 _REFIT_MADE = threading.Lock()
 
 
 def _refit_thread(model: str):
-    """The worker thread of ``model``'s background fits (made at its first one)."""
+    """The worker thread of ``model``'s background fits, made at the first call; the first such thread
+    starts the fitting process (a process takes the policy and priority of the thread that starts it)."""
     with _REFIT_MADE:
         if model not in _REFIT_THREADS:
             from concurrent.futures import ThreadPoolExecutor
             _REFIT_THREADS[model] = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"selfcal-refit-{model}",
                                                        initializer=_low_priority)
+            if len(_REFIT_THREADS) == 1:
+                _REFIT_THREADS[model].submit(_FITTING.start)
         return _REFIT_THREADS[model]
 
 
+def wait_for_fitting(timeout: float = 30.0) -> None:
+    """Wait (at most ``timeout`` s) until the fitting process, if one was started, can fit: a live shell
+    calls it before its loop starts, as the process's start (3-5 s of imports and compiled kernels on
+    this machine) would otherwise take a short run's first fits and cores."""
+    if _REFIT_THREADS:
+        _FITTING.ready.wait(timeout)
+
+
+def _fit_elsewhere(model: str, *samples) -> dict | None:
+    """``_fit_samples`` in the fitting process; here when it failed (then always: a process that failed
+    once is not tried again)."""
+    if not _FITTING.failed:
+        try:
+            return _FITTING.fit(model, *samples)
+        except (OSError, EOFError, pickle.UnpicklingError) as e:
+            log.warning("selfcal: fits go on in the loop's process: the fitting process failed (%r)", e)
+            _FITTING.failed = True
+    return _fit_samples(model, *samples)
+
+
+class FitProcess:
+    """A child Python that makes this process's background fits: ``fit(model, t, y, a, u)`` sends the
+    samples down its stdin and reads ``_fit_samples``' answer back (pickled), one request at a time.
+    It ends when its stdin closes, which is when this process ends, however it ends. A plain
+    subprocess, not multiprocessing: a spawned pool worker re-imports the parent's main module, which
+    a user's unguarded script does not survive."""
+
+    def __init__(self):
+        self._child = None
+        self.failed = False
+        self.ready = threading.Event()         # started and warmed up, or failed
+        self._one_at_a_time = threading.Lock()
+
+    def start(self) -> None:
+        try:
+            self._child = subprocess.Popen(
+                [sys.executable, "-c", "from predict.selfcal import serve_fits; serve_fits()"],
+                stdin=subprocess.PIPE, stdout=subprocess.PIPE, cwd=_PACKAGE_ROOT)
+            pickle.load(self._child.stdout)     # its hello: imported and warmed up
+        except (OSError, EOFError, pickle.UnpicklingError) as e:
+            log.warning("selfcal: fits run in the loop's process: no fitting process (%r)", e)
+            self.failed = True
+        finally:
+            self.ready.set()
+
+    def fit(self, model: str, *samples):
+        self.ready.wait()
+        if self._child is None:
+            raise OSError("no fitting process")
+        with self._one_at_a_time:
+            pickle.dump((model, *samples), self._child.stdin, protocol=pickle.HIGHEST_PROTOCOL)
+            self._child.stdin.flush()
+            ok, value = pickle.load(self._child.stdout)
+        if not ok:
+            raise value
+        return value
+
+
+_FITTING = FitProcess()
+
+
+def serve_fits() -> None:
+    """The fitting process's loop (FitProcess): answers go to the stdout it was given, anything else
+    written to stdout goes to stderr."""
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # a terminal's Ctrl-C is for the loop's process
+    _low_priority()
+    answers = os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)
+    requests = sys.stdin.buffer
+    t = np.arange(200) * 0.01                   # the first fit loads the compiled kernels (0.7 s): now, on a
+    _fit_samples("motion", t, np.sin(3 * t)[:, None], t + 0.05, None)   # made-up stream, not on the first samples
+    pickle.dump((True, None), answers)          # ready
+    answers.flush()
+    while True:
+        try:
+            request = pickle.load(requests)
+        except EOFError:
+            return
+        try:
+            answer = (True, _fit_samples(*request))
+        except Exception as e:                  # the caller raises it, as a fit made there would
+            answer = (False, e)
+        pickle.dump(answer, answers, protocol=pickle.HIGHEST_PROTOCOL)
+        answers.flush()
+
+
 def _low_priority() -> None:
-    """The refit thread at the lowest normal priority: a thread inherits its creator's policy, and a
+    """A refit thread or the fitting process at the lowest normal priority: a thread inherits its creator's policy, and a
     SCHED_FIFO loop's fitting thread would otherwise take the cores from the loops. Not SCHED_IDLE: a
     starved thread that holds the GIL stalls the loop thread waiting for it, and its fits land
     seconds late (Linux; elsewhere a no-op)."""
@@ -106,9 +214,9 @@ class SelfCalibrating(Predictor):
                  refit_s: float = 2.0, keep: int = 5000, relative_change: float = 0.2, background: bool = False):
         """``build(**params)`` makes the inner filter; ``fixed`` are the user's parameters (kept),
         ``start`` the ones to begin with until a fit replaces them (e.g. calibrated defaults).
-        ``background``: fits run on a refit thread, so a live loop never waits for one (10-200 ms); the
-        result is adopted at the first sample after it is done (not reproducible to the sample: the
-        offline runs and replay fit inline)."""
+        ``background``: fits are made in the fitting process and rebuilt on a refit thread, so a live
+        loop never waits for one (10-200 ms); the result is adopted at the first sample after it is
+        done (not reproducible to the sample: the offline runs and replay fit inline)."""
         if model not in FITTED:
             raise ValueError(f"self-calibration knows models {sorted(FITTED)}, not {model!r}")
         self._build_fn, self.model, self.dim = build, model, dim
@@ -132,6 +240,8 @@ class SelfCalibrating(Predictor):
         self._job, self._since = None, []      # the background fit running, and the samples since it began
         self._lag = 0.0
         self.inner = build(**self.start, **self.fixed)
+        if self.background:
+            _refit_thread(model)               # its thread and process start now, before a loop does
 
     # -- the Predictor protocol -------------------------------------------------
     @property
@@ -218,7 +328,7 @@ class SelfCalibrating(Predictor):
         t = np.array([h[0] for h in hist])
         y = np.array([h[1] for h in hist])
         a = np.array([h[3] for h in hist])
-        got = _fitted(self.model, hist, t, y, a)
+        got = _fitted(self.model, hist, t, y, a, elsewhere=self.background)
         if got is None:
             return None
         cost = got.pop("cost", None)

@@ -93,6 +93,9 @@ class CommandReplica:
         self.blender.reset()
         self._pending, self._i = [], 0
 
+    def diagnostics(self) -> dict:
+        return self._predictor.diagnostics()
+
     def sent(self, t: float, values) -> None:
         """A motion sample the master sent at (sample time) ``t``."""
         self._pending.append((float(t), np.array(values, dtype=float)))

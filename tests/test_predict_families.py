@@ -209,8 +209,8 @@ def _fed(p, s, upto=None):
 
 
 def test_a_background_fit_is_adopted_with_the_samples_that_came_meanwhile():
-    """calibrate='background' (the live processes): the same fit as inline, made on the refit thread
-    and adopted at a later sample; the loop thread never runs it."""
+    """calibrate='background' (the live processes): fits made in the fitting process, adopted at a later
+    sample; this process never runs one."""
     import threading
     import time
     from predict import fit, selfcal
@@ -229,7 +229,7 @@ def test_a_background_fit_is_adopted_with_the_samples_that_came_meanwhile():
         order = _fed(bg, s)
 
         def settle():                    # wait for the running fit (a busy machine runs few), adopt it
-            deadline = time.monotonic() + 30
+            deadline = time.monotonic() + 60
             while bg._job is not None and time.monotonic() < deadline:
                 time.sleep(0.01)
                 bg._poll()
@@ -239,12 +239,98 @@ def test_a_background_fit_is_adopted_with_the_samples_that_came_meanwhile():
     finally:
         fit.fit_dynamics = orig
     assert bg.refits_applied >= 1 and bg._job is None
-    assert threads and all(n.startswith("selfcal-refit") for n in threads), threads
+    assert not threads and not selfcal._FITTING.failed, threads      # made in the fitting process
     assert bg.inner.last_sample_time == s.t[order].max()                # nothing lost in the swap
     # a model as good as inline's at the stream's delays (its fits land at other samples: other numbers)
     cost = {name: fit.dynamics_cost(s.t, s.y, s.arrival, p.params["q"], p.params["tau_v"], p.params["sigma"])
             for name, p in (("background", bg), ("inline", inline))}
     assert cost["background"] < 1.25 * cost["inline"], (cost, bg.params, inline.params)
+
+
+def test_the_fitting_process_fits_as_this_process_would():
+    """FitProcess answers each model's fit with this process's numbers, raises what a fit raised there,
+    and serves the next request after it."""
+    from predict.selfcal import FitProcess, _fit_samples
+    m, c = motion_stream(2003, duration=4.0), contact_stream(3001)
+    requests = [("motion", m.t, m.y, m.arrival, None), ("force", c.t, c.y, c.arrival, None),
+                ("contact", c.t, c.y, c.arrival, c.u(c.t))]
+    fp = FitProcess()
+    fp.start()
+    try:
+        for request in requests:
+            here, there = _fit_samples(*request), fp.fit(*request)
+            assert here is not None and set(there) == set(here), request[0]
+            for k, v in here.items():
+                np.testing.assert_allclose(np.asarray(there[k], float), np.asarray(v, float), rtol=1e-12,
+                                           err_msg=f"{request[0]} {k}")
+        with pytest.raises(TypeError):
+            fp.fit("contact", c.t, c.y, c.arrival, object())     # a TypeError there, as here
+        assert fp.fit(*requests[0]).keys() == _fit_samples(*requests[0]).keys()
+    finally:
+        fp._child.stdin.close()
+        fp._child.wait(30)
+    assert fp._child.returncode == 0                   # its stdin closed: it ended by itself
+
+
+def test_a_failed_fitting_process_leaves_the_fits_to_this_one(monkeypatch, caplog):
+    """The fitting process killed: the fit is made here, said once, and no process is tried again."""
+    from predict import selfcal
+    fp = selfcal.FitProcess()
+    fp.start()
+    fp._child.kill()
+    fp._child.wait(30)
+    monkeypatch.setattr(selfcal, "_FITTING", fp)
+    m = motion_stream(2003, duration=4.0)
+    request = (m.t, m.y, m.arrival, None)
+    with caplog.at_level("WARNING", logger="predict.selfcal"):
+        got = selfcal._fit_elsewhere("motion", *request)
+        assert selfcal._fit_elsewhere("motion", *request) == got
+    assert got == selfcal._fit_samples("motion", *request) and fp.failed
+    assert sum("fitting process failed" in r.message for r in caplog.records) == 1
+
+
+def test_the_fitting_process_ends_with_its_parent_and_needs_no_main_guard(tmp_path):
+    """A user's script with no ``if __name__ == "__main__"`` calibrates in the background (a
+    multiprocessing worker would re-run it), and the fitting process ends when the script is killed."""
+    import os
+    import subprocess
+    import sys
+    import time
+    script = tmp_path / "user.py"
+    script.write_text(
+        "import os, signal, sys\n"
+        "from predict import make\n"
+        "from predict.families import motion_stream\n"
+        "from predict.selfcal import _FITTING, wait_for_fitting\n"
+        "s = motion_stream(2004, duration=6.0)\n"
+        "p = make('kf', model='motion', dim=3, calibrate='background')\n"
+        "wait_for_fitting()\n"
+        "for t, y, a in zip(s.t, s.y, s.arrival):\n"
+        "    p.observe(t, y, arrival=a)\n"
+        "for _ in range(2):                  # the fit running, then one of all the samples\n"
+        "    while p._job is not None:\n"
+        "        p._poll()\n"
+        "    p._refit()\n"
+        "print(p.fits, _FITTING._child.pid, flush=True)\n"
+        "os.kill(os.getpid(), signal.SIGKILL)\n")
+    run = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120,
+                         cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    assert run.returncode == -9, run.stderr
+    fits, child = map(int, run.stdout.split())
+    assert fits >= 1
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and _alive(child):
+        time.sleep(0.05)
+    assert not _alive(child)
+
+
+def _alive(pid: int) -> bool:
+    """Whether ``pid`` runs (a zombie that nobody reaps has ended)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
 
 
 def test_a_contact_fit_does_not_wait_for_a_running_force_fit():

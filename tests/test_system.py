@@ -10,6 +10,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -169,6 +170,36 @@ def test_demo_on_several_seeds_tabulates_each_and_their_mean(tmp_path):
     mean = sum(hold_ratios(r["master"])["pf_contact"] for r in runs) / 2
     md = (out / "demos.md").read_text()
     assert f"| **mean** | **{mean:.3g}** |" in md and md.count("\n| 7 |") == md.count("\n| 8 |") == 1
+
+
+def _fitting_processes() -> dict[int, int]:
+    """pid -> parent pid of every fitting process on this machine (predict.selfcal.FitProcess)."""
+    out = {}
+    for d in Path("/proc").iterdir():
+        try:
+            if d.name.isdigit() and b"serve_fits" in (d / "cmdline").read_bytes():
+                stat = (d / "stat").read_text().rsplit(")", 1)[1].split()
+                if stat[0] != "Z":
+                    out[int(d.name)] = int(stat[1])
+        except OSError:
+            continue
+    return out
+
+
+def test_live_calibration_fits_in_child_processes_that_end_with_the_run(tmp_path):
+    """--calibrate on: master and slave fit their streams in fitting processes while the loops run
+    (fits reach both summaries and the master's replica), and none of those processes outlives the
+    run."""
+    before = _fitting_processes()
+    run = run_demo(tmp_path, "--no-record", "--calibrate", "on", "--seed", "3", "--duration", "4")
+    master, slave = run["metrics"]["master"], run["metrics"]["slave"]
+    assert master["pf"]["fits"] >= 1 and slave["pf"]["fits"] >= 1, (master["pf"], slave["pf"])
+    assert master["replica"]["fits"] >= 1, master["replica"]
+    deadline = time.monotonic() + 30           # one may be finishing a fit when its parent ends
+    while (left := {pid: ppid for pid, ppid in _fitting_processes().items() if pid not in before}) \
+            and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not left, left
 
 
 @pytest.mark.slow

@@ -126,9 +126,9 @@ def add_common_args(p: argparse.ArgumentParser, default_predictor: str, predicto
                         "instead of the calibrated defaults")
     p.add_argument("--calibrate", choices=("on", "off"), default="off",
                    help="the predictors learn their models' parameters from the stream as it arrives, starting "
-                        "from the defaults, fitting on a low-priority thread (predict/selfcal.py; default off: "
-                        "on lee2010 live demos it widens the spread, docs/predict.md; give master and slave "
-                        "the same: the master rebuilds the slave's command)")
+                        "from the defaults, fitted in a low-priority child process (predict/selfcal.py; default "
+                        "off: on lee2010 it does not help, docs/predict.md; give master and slave the same: "
+                        "the master rebuilds the slave's command)")
     p.add_argument("--realtime", action="store_true", help="ask for SCHED_FIFO (says so when not permitted)")
     p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
 
