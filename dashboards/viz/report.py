@@ -1,6 +1,8 @@
 """Markdown tables of run summaries, in the paper's display units (mm, mN)."""
 from __future__ import annotations
 
+import statistics
+
 #: stream -> (summary side, display unit, factor from SI)
 STREAMS = {"motion": ("slave", "mm", 1e3), "force": ("master", "mN", 1e3)}
 
@@ -37,25 +39,41 @@ def hold_ratios(summary: dict) -> dict:
 
 def seeds_markdown(results: list) -> str:
     """Demos on several seeds: each force and motion predictor against hold-last per seed, their mean,
-    and what the loops did (overruns; the slave's periods caught up after late ticks)."""
+    and what the loops did (overruns and period error p99, with their medians; the slave's periods
+    caught up after late ticks)."""
     force = [hold_ratios(r["master"]) for r in results]
     motion = [hold_ratios(r["slave"]) for r in results]
     fnames = [n for n in force[0] if n != "hold"]
     mnames = [n for n in motion[0] if n != "hold"]
     head = ("| seed | " + " | ".join(f"{n} (force)" for n in fnames) + " | "
-            + " | ".join(f"{n} (motion)" for n in mnames) + " | overruns master / slave | slave late periods |")
-    lines = ["Full-delay RMSE / hold-last's, per seed.", "", head, "|---" * (len(fnames) + len(mnames) + 3) + "|"]
+            + " | ".join(f"{n} (motion)" for n in mnames)
+            + " | overruns master / slave | period error p99 master / slave (µs) | slave late periods |")
+    lines = ["Full-delay RMSE / hold-last's, per seed.", "", head, "|---" * (len(fnames) + len(mnames) + 4) + "|"]
+
+    def loop(r, side, what):
+        lp = r[side].get("loop", {})
+        return lp.get("overruns") if what == "overruns" else lp.get("period_error_us", {}).get("p99")
+
+    def slash(values):
+        return " / ".join("–" if v is None else _fmt(v) for v in values)
     for r, f, m in zip(results, force, motion):
-        loops = [str(r[side].get("loop", {}).get("overruns", "–")) for side in ("master", "slave")]
         lines.append(f"| {r['seed']} | " + " | ".join(_fmt(f.get(n)) for n in fnames) + " | "
-                     + " | ".join(_fmt(m.get(n)) for n in mnames) + f" | {' / '.join(loops)} "
+                     + " | ".join(_fmt(m.get(n)) for n in mnames)
+                     + f" | {slash(loop(r, s, 'overruns') for s in ('master', 'slave'))} "
+                     f"| {slash(loop(r, s, 'p99') for s in ('master', 'slave'))} "
                      f"| {r['slave'].get('late_periods', '–')} |")
 
     def mean(rows, n):
         v = [x[n] for x in rows if n in x]
         return sum(v) / len(v) if v else None
+
+    def median(side, what):
+        v = [x for x in (loop(r, side, what) for r in results) if x is not None]
+        return statistics.median(v) if v else None
     lines.append("| **mean** | " + " | ".join(f"**{_fmt(mean(force, n))}**" for n in fnames) + " | "
-                 + " | ".join(_fmt(mean(motion, n)) for n in mnames) + " | | |")
+                 + " | ".join(_fmt(mean(motion, n)) for n in mnames)
+                 + f" | median {slash(median(s, 'overruns') for s in ('master', 'slave'))} "
+                 f"| median {slash(median(s, 'p99') for s in ('master', 'slave'))} | |")
     return "\n".join(lines)
 
 
