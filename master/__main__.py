@@ -25,7 +25,11 @@ def parse_args(argv):
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--connect", type=runtime.address, required=True, metavar="HOST:PORT",
                    help="UDP address of the slave, or of the proxy in front of it")
-    runtime.add_common_args(p, "pf_contact", ["pf_contact", "pf", "kf", "ekf", "hold"])
+    runtime.add_common_args(p, "pf_contact", ["pf_contact", "pf", "kf", "ekf", "hold"], calibrate="on")
+    p.add_argument("--slave-calibrates", choices=("on", "off"), default="off",
+                   help="the slave's --calibrate (default off, as the slave's): the command replica then fits "
+                        "its samples too, but live it cannot follow what the slave adopts "
+                        "(docs/predict.md#self-calibration)")
     p.add_argument("--contact-input", choices=["command", "position"], default="command",
                    help="input u of the pf_contact force model: the slave's arm command as rebuilt from the "
                         "samples we sent (default) or this device's own position")
@@ -94,7 +98,7 @@ def run(argv=None) -> int:
         contact_input=args.contact_input, command_blend=args.command_blend,
         slave_predictor=args.slave_predictor, render=args.render,
         closed_loop=None if args.loop == "scenario" else args.loop == "closed",
-        calibrate=runtime.calibration(args), slave_calibrates=runtime.calibration(args),
+        calibrate=runtime.calibration(args.calibrate), slave_calibrates=runtime.calibration(args.slave_calibrates),
         model_params=runtime.checked(with_param_files, DEFAULT_MODEL_PARAMS, args.params)), t0=t0)
     core.bank.warm_up()
     log.info("sending to %s:%d from %s:%d (%s); scenario %s for %.1f s, predictor %s, seed %d",

@@ -76,7 +76,7 @@ def run(argv=None) -> int:
     core = SlaveCore(SlaveConfig.from_scenario(
         sc, noise=not args.no_noise, predictor=args.predictor, particles=args.particles, seed=args.seed,
         hold_timeout=args.hold_timeout, command_blend=args.command_blend, feedforward=args.feedforward,
-        calibrate=runtime.calibration(args),
+        calibrate=runtime.calibration(args.calibrate),
         model_params=runtime.checked(with_param_files, DEFAULT_MODEL_PARAMS, args.params)))
     core.bank.warm_up()
     sock = socket.socket(socket.AF_INET6 if ":" in args.listen[0] else socket.AF_INET, socket.SOCK_DGRAM)

@@ -189,6 +189,15 @@ def _fitting_processes() -> dict[int, int]:
     return out
 
 
+@pytest.mark.slow
+def test_live_defaults_calibrate_the_master_only(live):
+    """The demo with its defaults: the master's contact PF fits the stream; the slave, whose fits the
+    master's command replica could not follow, keeps its parameters (docs/predict.md#self-calibration)."""
+    master, slave = live["metrics"]["master"], live["metrics"]["slave"]
+    assert master["pf"]["fits"] >= 1, master["pf"]
+    assert "fits" not in slave["pf"] and "replica" not in master, (slave["pf"], master.get("replica"))
+
+
 def test_live_calibration_fits_in_child_processes_that_end_with_the_run(tmp_path):
     """--calibrate on: master and slave fit their streams in fitting processes while the loops run
     (fits reach both summaries and the master's replica), and none of those processes outlives the
@@ -276,7 +285,8 @@ def test_offline_cli_takes_model_parameter_files(tmp_path):
     good, bad, out = tmp_path / "contact.toml", tmp_path / "bad.toml", tmp_path / "run.json"
     good.write_text('model = "contact"\n[params]\nsigma = 0.4\nlag = 0.01\n')
     bad.write_text('model = "contact"\nnosuch = 1\n')                 # hand-written: all at the top
-    cli = [sys.executable, "-m", "dashboards", "offline", "--seed", "2", "--duration", "1.5"]
+    # calibration off: the file's parameters as they are (calibrating, they are where the fits start)
+    cli = [sys.executable, "-m", "dashboards", "offline", "--seed", "2", "--duration", "1.5", "--calibrate", "off"]
     p = subprocess.run(cli + ["--params", str(good), "--summary-json", str(out)], capture_output=True, text=True,
                        timeout=120, env=ENV)
     assert p.returncode == 0, p.stderr

@@ -48,8 +48,7 @@ def parse_args(argv):
     p.add_argument("--seeds", type=runtime.positive_int, default=1, metavar="N",
                    help="run N demos, on seeds SEED ... SEED+N-1, one after another, and end with a table of "
                         "each predictor against hold-last per seed and their mean (written to demos.md)")
-    p.add_argument("--calibrate", choices=("on", "off"), default="off",
-                   help="master and slave predictors learn their parameters from the stream (default off)")
+    runtime.add_calibrate_sides(p)
     p.add_argument("--no-record", action="store_true", help="skip the Zenoh recorder and the .rrd")
     p.add_argument("--snapshot", action="store_true", help="also render session.png from the recording")
     p.add_argument("--clock-sync", choices=["echo", "local"], default="echo",
@@ -108,6 +107,10 @@ def _new_dir(parent: Path, prefix: str = "") -> Path:
     return out
 
 
+def on_off(flag: bool) -> str:
+    return "on" if flag else "off"
+
+
 def run_one(args, quiet: bool = False) -> dict | None:
     """One demo on ``args.seed``: its result (what metrics.json holds), or None when it failed."""
     out = _new_dir(Path(args.out))
@@ -118,8 +121,9 @@ def run_one(args, quiet: bool = False) -> dict | None:
     py = sys.executable
     slave_port, proxy_port = free_port(), free_port()
     common = ["--seed", str(args.seed), "--particles", str(args.particles), "--scenario", args.scenario,
-              "--run", run_id, "--clock-sync", args.clock_sync, "--calibrate", args.calibrate,
+              "--run", run_id, "--clock-sync", args.clock_sync,
               *(["--realtime"] if args.realtime else [])]
+    master_calibrates, slave_calibrates = runtime.calibrating_sides(args.calibrate)
     procs: list[Proc] = []
     print(f"telepredict demo (seed {args.seed}) → {out}", flush=True)
     try:
@@ -130,7 +134,8 @@ def run_one(args, quiet: bool = False) -> dict | None:
             rec.wait_for("recording", STARTUP_TIMEOUT_S)
         slave = Proc("slave", [py, "-m", "slave", "--listen", f"127.0.0.1:{slave_port}",
                                "--predictor", args.slave_predictor, "--summary-json", str(out / "slave.json"),
-                               *common, *([] if not args.no_record else ["--no-telemetry"])], out, env)
+                               *common, "--calibrate", on_off(slave_calibrates),
+                               *([] if not args.no_record else ["--no-telemetry"])], out, env)
         procs.append(slave)
         impair = ["--both", args.impair] if args.impair else ["--preset", args.preset]
         proxy = Proc("netem", [py, "-m", "dashboards", "proxy", "--listen", f"127.0.0.1:{proxy_port}",
@@ -143,7 +148,8 @@ def run_one(args, quiet: bool = False) -> dict | None:
         proxy.wait_for("forwarding", STARTUP_TIMEOUT_S)
         master_argv = [py, "-m", "master", "--connect", f"127.0.0.1:{proxy_port}", "--loop", "closed",
                        "--predictor", args.master_predictor, "--slave-predictor", args.slave_predictor,
-                       "--summary-json", str(out / "master.json"), *common, *([] if not args.no_record else ["--no-telemetry"])]
+                       "--summary-json", str(out / "master.json"), *common, "--calibrate", on_off(master_calibrates),
+                       "--slave-calibrates", on_off(slave_calibrates), *([] if not args.no_record else ["--no-telemetry"])]
         if args.duration:
             master_argv += ["--duration", str(args.duration)]
         master = Proc("master", master_argv, out, env)

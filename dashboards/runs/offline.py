@@ -227,9 +227,7 @@ def parse_args(argv):
     p.add_argument("--params", action="append", metavar="FILE.toml", default=None,
                    help="model parameters from `python -m predict fit` or written by hand (repeatable; each "
                         "file names its model), over the calibrated defaults, for both sides")
-    p.add_argument("--calibrate", choices=("on", "off"), default="off",
-                   help="both sides' predictors learn their parameters from the stream (predict/selfcal.py; "
-                        "default off, as live: docs/predict.md#self-calibration)")
+    runtime.add_calibrate_sides(p)
     p.add_argument("--loop", choices=("scenario", "open", "closed"), default="scenario",
                    help="closed: the rendered force acts on the operator's hand (the demo's loop); default: "
                         "the scenario's (lee2010: open, as in the paper)")
@@ -257,9 +255,11 @@ def parse_args(argv):
 def _config(a, seed: int) -> OfflineConfig:
     preset = None if (a.up or a.down) else a.preset
     master = {} if a.loop == "scenario" else {"closed_loop": a.loop == "closed"}
+    master_calibrates, slave_calibrates = runtime.calibrating_sides(a.calibrate)
     return OfflineConfig(scenario=a.scenario, seed=seed, particles=a.particles, duration=a.duration,
                          preset=preset, up=a.up, down=a.down, noise=not a.no_noise,
-                         calibrate=a.calibrate == "on", master=master, model_params=a.model_params)
+                         calibrate=master_calibrates, slave={"calibrate": slave_calibrates},
+                         master=master, model_params=a.model_params)
 
 
 def _headline(r: dict) -> str:

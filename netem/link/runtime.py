@@ -91,7 +91,10 @@ def nonnegative_float(text: str) -> float:
     return _number(text, 0)
 
 
-def add_common_args(p: argparse.ArgumentParser, default_predictor: str, predictors: list[str]) -> None:
+def add_common_args(p: argparse.ArgumentParser, default_predictor: str, predictors: list[str],
+                    calibrate: str = "off") -> None:
+    """The options master and slave share; ``calibrate`` is --calibrate's default (the master's is on,
+    the slave's off: docs/predict.md#self-calibration)."""
     p.add_argument("--scenario", default="lee2010",
                    help="scenario name (packaged: lee2010, free) or path to a TOML file (default lee2010)")
     p.add_argument("--predictor", default=default_predictor, choices=predictors,
@@ -124,19 +127,31 @@ def add_common_args(p: argparse.ArgumentParser, default_predictor: str, predicto
     p.add_argument("--params", action="append", metavar="FILE.toml", default=None,
                    help="model parameters from `python -m predict fit` (repeatable; each file names its model) "
                         "instead of the calibrated defaults")
-    p.add_argument("--calibrate", choices=("on", "off"), default="off",
+    p.add_argument("--calibrate", choices=("on", "off"), default=calibrate,
                    help="the predictors learn their models' parameters from the stream as it arrives, starting "
-                        "from the defaults, fitted in a low-priority child process (predict/selfcal.py; default "
-                        "off: on lee2010 it does not help, docs/predict.md; give master and slave the same: "
-                        "the master rebuilds the slave's command)")
+                        f"from the defaults, fitted in a low-priority child process (default {calibrate}; "
+                        "predict/selfcal.py, docs/predict.md#self-calibration)")
     p.add_argument("--realtime", action="store_true", help="ask for SCHED_FIFO (says so when not permitted)")
     p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
 
 
-def calibration(args) -> bool | str:
-    """--calibrate as the cores take it: live, the fits run in the background (a loop never waits),
-    and the interpreter hands the GIL back to the loop thread after 0.2 ms instead of 5 ms."""
-    if args.calibrate != "on":
+def add_calibrate_sides(p: argparse.ArgumentParser) -> None:
+    """--calibrate for what drives both sides (demo, offline): the live processes' defaults unless told."""
+    p.add_argument("--calibrate", choices=("master", "on", "off"), default="master",
+                   help="whose predictors learn their parameters from the stream: the master's (default, as "
+                        "the live processes' defaults), both sides' (on; the master's replica of the slave's "
+                        "command fits too) or none (off); docs/predict.md#self-calibration")
+
+
+def calibrating_sides(choice: str) -> tuple[bool, bool]:
+    """(master calibrates, slave calibrates) for add_calibrate_sides' choice."""
+    return choice != "off", choice == "on"
+
+
+def calibration(choice: str) -> bool | str:
+    """An on/off calibration option as the cores take it: live, the fits run in the background (a loop
+    never waits), and the interpreter hands the GIL back to the loop thread after 0.2 ms, not 5 ms."""
+    if choice != "on":
         return False
     sys.setswitchinterval(2e-4)
     return "background"
