@@ -104,7 +104,9 @@ def run(argv=None) -> int:
     log.info("sending to %s:%d from %s:%d (%s); scenario %s for %.1f s, predictor %s, seed %d",
              host, port, *sock.getsockname()[:2], "authenticated" if key else "no key: replies from other addresses are rejected",
              sc.name, duration, args.predictor, args.seed)
-    log.info("%s loop, render %s", "closed" if core.closed_loop else "open", core.cfg.render)
+    log.info("%s loop, render %s; calibrating %s, the command replica assumes a slave that %s", "closed"
+             if core.closed_loop else "open", core.cfg.render, args.calibrate,
+             "calibrates (--slave-calibrates on)" if args.slave_calibrates == "on" else "does not (--slave-calibrates off)")
     # the telemetry session before the link: opening it takes up to ~1 s, and the slave streams from
     # the handshake on, so its force samples would queue in our socket for that long before the first tick
     tel = telemetry.from_args(args, "master")

@@ -8,6 +8,7 @@ run's seed so adding a predictor does not change the others' random streams.
 from __future__ import annotations
 
 import math
+import sys
 import zlib
 from dataclasses import dataclass
 
@@ -117,8 +118,8 @@ class PredictorBank:
             p.reset()
 
     def warm_up(self, value=None, u=None) -> None:
-        """Exercise every code path once, then reset, and wait for the fitting processes of background
-        self-calibration: JIT compilation and first-call costs happen here, before a 1 kHz loop
+        """Exercise every code path once, then reset, and wait for the fitting process of background
+        self-calibration (this bank's or another's, e.g. the master's command replica): JIT compilation and first-call costs happen here, before a 1 kHz loop
         starts, not on its first samples."""
         y = np.zeros(self.dim) if value is None else np.asarray(value, dtype=float)
         u0 = np.zeros(self.dim) if u is None else u
@@ -128,9 +129,9 @@ class PredictorBank:
             self.predict_all(i * 1e-3 + 0.1, u=u0)
         self.reset()
         self.accepted = self.ignored = 0
-        if any(getattr(p, "background", False) for p in self.predictors.values()):
-            from .selfcal import wait_for_fitting
-            wait_for_fitting()             # their fitting processes ready, before the loop needs them
+        selfcal = sys.modules.get(f"{__package__}.selfcal")   # imported: something of this process calibrates
+        if selfcal is not None:
+            selfcal.wait_for_fitting()     # the fitting process ready (if one started), before the loop needs it
 
     def diagnostics(self, name: str) -> dict:
         return self.predictors[name].diagnostics()

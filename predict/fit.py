@@ -87,7 +87,7 @@ def ou_transition(dt: np.ndarray, q: float, tau: float):
     return tau * e1, np.exp(-dt / tau), q00, q01, q11
 
 
-@njit(cache=True, nogil=True)           # nogil: a background fit (selfcal) leaves the loop thread free
+@njit(cache=True, nogil=True)           # nogil: an inline fit on another thread leaves the GIL free
 def _kf_run(y, g, e, q00, q01, q11, x_out):
     """Kalman filter (H = [1 0], R = 1) per axis over samples y (N, D) with per-gap transitions;
     x_out (N, D, 2) gets the filtered state after each sample. Returns (sum of nu^2/S, count)."""

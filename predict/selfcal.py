@@ -61,7 +61,7 @@ _FITS_KEPT = 8
 
 def _fit_samples(model: str, t, y, a, u) -> dict | None:
     """The model's fit of the samples, or None while there are too few (pure: it runs inline, or in
-    the model's fitting process)."""
+    the fitting process)."""
     try:
         if model == "contact":
             return None if u is None else fit.fit_contact(y, u)
@@ -74,7 +74,7 @@ def _fit_samples(model: str, t, y, a, u) -> dict | None:
 
 def _fitted(model: str, hist, t, y, a, elsewhere: bool = False) -> dict | None:
     """The model's fit of the samples (a fresh dict), or None while there are too few; ``elsewhere``:
-    made in the model's fitting process (the calling thread waits without the GIL)."""
+    made in the fitting process (the calling thread waits without the GIL)."""
     key = (model, len(hist), t[0], t[-1], float(a.sum()), float(y.sum()), y[-1].tobytes(), hist[-1][2] is None)
     if key not in _FITS:
         u = np.array([h[2] for h in hist]) if model == "contact" and hist[0][2] is not None else None
@@ -85,12 +85,13 @@ def _fitted(model: str, hist, t, y, a, elsewhere: bool = False) -> dict | None:
     return None if got is None else dict(got)
 
 
-#: background fits run on one worker thread per model: a fit waits only for fits of its own kind. Cost
-#: per fit on a 5 s lee2010 run (fit + rebuilt filter): contact 16 ms, motion 10-20 ms, force 60 ms (1 kHz
-#: dynamics); on one shared thread a contact fit queued behind a bank's force fits landed 1.5-3 s late live
+#: background fits run on one worker thread per model, which decides and rebuilds: a rebuild waits only
+#: for its own kind's (on one shared thread, before the fitting process, a contact fit queued behind a
+#: bank's force fits landed 1.5-3 s late live). Cost per fit on a 5 s lee2010 run (fit + rebuilt filter):
+#: contact 16 ms, motion 10-20 ms, force 60 ms (1 kHz dynamics)
 _REFIT_THREADS: dict = {}
-#: ... and has the fits made in the process's fitting process (FitProcess, one per process: a contact
-#: fit waits at most for a running force fit there, tens of ms). Made on the refit thread, a force fit
+#: ... and each has the fit itself made in the process's one fitting process (FitProcess: a contact fit
+#: waits there at most for a running force fit, tens of ms). Made on the refit thread, a force fit
 #: took 44-88 ms of the loop process's CPU, most of it holding the GIL; now the thread waits for the
 #: process without it and spends at most 13 ms of CPU per fit, on arrays, the decision and the rebuilt
 #: filter (thread CPU time, lee2010 live master, seed 0: 0.1 s in a 5 s run)
@@ -113,33 +114,37 @@ def _refit_thread(model: str):
 def wait_for_fitting(timeout: float = 30.0) -> None:
     """Wait (at most ``timeout`` s) until the fitting process, if one was started, can fit: a live shell
     calls it before its loop starts, as the process's start (3-5 s of imports and compiled kernels on
-    this machine) would otherwise take a short run's first fits and cores."""
-    if _REFIT_THREADS:
-        _FITTING.ready.wait(timeout)
+    this machine) would otherwise take a short run's first fits and cores. One not ready by then is
+    given up: the fits are made in this process."""
+    if _REFIT_THREADS and not _FITTING.ready.wait(timeout):
+        _FITTING.give_up(f"not ready after {timeout:g} s")
 
 
 def _fit_elsewhere(model: str, *samples) -> dict | None:
-    """``_fit_samples`` in the fitting process; here when it failed (then always: a process that failed
-    once is not tried again)."""
-    if not _FITTING.failed:
-        try:
-            return _FITTING.fit(model, *samples)
-        except (OSError, EOFError, pickle.UnpicklingError) as e:
-            log.warning("selfcal: fits go on in the loop's process: the fitting process failed (%r)", e)
-            _FITTING.failed = True
-    return _fit_samples(model, *samples)
+    """``_fit_samples`` in the fitting process; here when it has failed (then always: a process that
+    failed once is not tried again); None once this process is ending."""
+    try:
+        return _FITTING.fit(model, *samples)
+    except _Unavailable:
+        return None if _FITTING.ending else _fit_samples(model, *samples)
+
+
+class _Unavailable(Exception):
+    """The fitting process cannot make this fit (it failed, or this process is ending)."""
 
 
 class FitProcess:
     """A child Python that makes this process's background fits: ``fit(model, t, y, a, u)`` sends the
     samples down its stdin and reads ``_fit_samples``' answer back (pickled), one request at a time.
-    It ends when its stdin closes, which is when this process ends, however it ends. A plain
-    subprocess, not multiprocessing: a spawned pool worker re-imports the parent's main module, which
-    a user's unguarded script does not survive."""
+    It ends when its stdin closes, which is when this process ends, however it ends; in a session of
+    its own, so a terminal's signals are for its parent. A plain subprocess, not multiprocessing: a
+    spawned pool worker re-imports the parent's main module, which a user's unguarded script does not
+    survive."""
 
     def __init__(self):
         self._child = None
         self.failed = False
+        self.ending = False                    # this process is exiting: no more fits
         self.ready = threading.Event()         # started and warmed up, or failed
         self._one_at_a_time = threading.Lock()
 
@@ -147,25 +152,49 @@ class FitProcess:
         try:
             self._child = subprocess.Popen(
                 [sys.executable, "-c", "from predict.selfcal import serve_fits; serve_fits()"],
-                stdin=subprocess.PIPE, stdout=subprocess.PIPE, cwd=_PACKAGE_ROOT)
+                stdin=subprocess.PIPE, stdout=subprocess.PIPE, cwd=_PACKAGE_ROOT, start_new_session=True)
             pickle.load(self._child.stdout)     # its hello: imported and warmed up
-        except (OSError, EOFError, pickle.UnpicklingError) as e:
-            log.warning("selfcal: fits run in the loop's process: no fitting process (%r)", e)
-            self.failed = True
+        except Exception as e:                  # any failure to start leaves the fits to this process
+            self.give_up(f"no fitting process ({e!r})")
         finally:
             self.ready.set()
+        threading._register_atexit(self.end)   # before the refit threads are joined, which may wait for it
 
     def fit(self, model: str, *samples):
+        """The child's answer; _Unavailable when it has failed (said once) or this process is ending."""
         self.ready.wait()
-        if self._child is None:
-            raise OSError("no fitting process")
         with self._one_at_a_time:
-            pickle.dump((model, *samples), self._child.stdin, protocol=pickle.HIGHEST_PROTOCOL)
-            self._child.stdin.flush()
-            ok, value = pickle.load(self._child.stdout)
+            if self.failed or self.ending:
+                raise _Unavailable
+            try:
+                pickle.dump((model, *samples), self._child.stdin, protocol=pickle.HIGHEST_PROTOCOL)
+                self._child.stdin.flush()
+                ok, value = pickle.load(self._child.stdout)
+            except Exception as e:              # a dead child, a broken or garbled pipe
+                if self.ending:
+                    raise _Unavailable from None
+                self.give_up(f"the fitting process failed ({e!r})")
+                raise _Unavailable from None
         if not ok:
-            raise value
+            raise value                         # the fit's own error, as if it had been made here
         return value
+
+    def give_up(self, why: str) -> None:
+        """No more fits there: said once, the child killed and reaped."""
+        if not self.failed:
+            log.warning("selfcal: fits are made in the loop's process: %s", why)
+        self.failed = True
+        self._kill()
+
+    def end(self) -> None:
+        """At exit: a fit still waited for is dropped (the child killed), so the exit never waits on it."""
+        self.ending = True
+        self._kill()
+
+    def _kill(self) -> None:
+        if self._child is not None and self._child.poll() is None:
+            self._child.kill()
+            self._child.wait()
 
 
 _FITTING = FitProcess()
@@ -174,27 +203,28 @@ _FITTING = FitProcess()
 def serve_fits() -> None:
     """The fitting process's loop (FitProcess): answers go to the stdout it was given, anything else
     written to stdout goes to stderr."""
-    import signal
-    signal.signal(signal.SIGINT, signal.SIG_IGN)   # a terminal's Ctrl-C is for the loop's process
     _low_priority()
     answers = os.fdopen(os.dup(1), "wb")
     os.dup2(2, 1)
     requests = sys.stdin.buffer
     t = np.arange(200) * 0.01                   # the first fit loads the compiled kernels (0.7 s): now, on a
     _fit_samples("motion", t, np.sin(3 * t)[:, None], t + 0.05, None)   # made-up stream, not on the first samples
-    pickle.dump((True, None), answers)          # ready
-    answers.flush()
-    while True:
-        try:
-            request = pickle.load(requests)
-        except EOFError:
-            return
-        try:
-            answer = (True, _fit_samples(*request))
-        except Exception as e:                  # the caller raises it, as a fit made there would
-            answer = (False, e)
-        pickle.dump(answer, answers, protocol=pickle.HIGHEST_PROTOCOL)
+    try:
+        pickle.dump((True, None), answers)      # ready
         answers.flush()
+        while True:
+            try:
+                request = pickle.load(requests)
+            except EOFError:
+                return
+            try:
+                answer = (True, _fit_samples(*request))
+            except Exception as e:              # the caller raises it, as a fit made there would
+                answer = (False, e)
+            pickle.dump(answer, answers, protocol=pickle.HIGHEST_PROTOCOL)
+            answers.flush()
+    except BrokenPipeError:                     # the parent ended while a fit was made
+        return
 
 
 def _low_priority() -> None:
@@ -295,7 +325,8 @@ class SelfCalibrating(Predictor):
 
     # -- fitting ---------------------------------------------------------------
     def _refit(self) -> None:
-        """Fit the kept samples; inline, or (background) on the refit thread, adopted when it is done."""
+        """Fit the kept samples; inline, or (background) in the fitting process via the refit thread,
+        adopted when it is done."""
         if not self.background:
             decision = self._decide(self._hist)
             if decision is not None:
@@ -317,7 +348,11 @@ class SelfCalibrating(Predictor):
         job = self._job
         if job is not None and job.done():
             self._job = None
-            decision, inner = job.result()
+            try:
+                decision, inner = job.result()
+            except Exception as e:             # a fit that failed is dropped: the loop goes on with the model in use
+                log.warning("selfcal: a %s fit failed and was dropped (%r)", self.model, e)
+                decision = None
             if decision is not None:
                 self._adopt(decision, inner, self._since)
             self._since = []

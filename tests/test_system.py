@@ -171,7 +171,7 @@ def test_demo_on_several_seeds_tabulates_each_and_their_mean(tmp_path):
     md = (out / "demos.md").read_text()
     assert f"| **mean** | **{mean:.3g}** |" in md and md.count("\n| 7 |") == md.count("\n| 8 |") == 1
     for what, key in (("overruns", lambda lp: lp["overruns"]), ("p99", lambda lp: lp["period_error_us"]["p99"])):
-        mid = [f"{np.median([key(r[side]['loop']) for r in runs]):.3g}" for side in ("master", "slave")]
+        mid = [f"{np.median([key(r[side]['loop']) for r in runs]):.0f}" for side in ("master", "slave")]
         assert f"median {mid[0]} / {mid[1]} |" in md, (what, mid)
 
 

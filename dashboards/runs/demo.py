@@ -188,7 +188,7 @@ def _finish(out: Path, run_id: str, args, quiet: bool) -> dict | None:
     if (out / "netem.json").exists():
         netem_stats = json.loads((out / "netem.json").read_text())
     result = {"mode": "live", "run": run_id, "scenario": master.get("scenario"), "seed": args.seed,
-              "particles": args.particles, "duration_s": master.get("duration_s"),
+              "particles": args.particles, "calibrate": args.calibrate, "duration_s": master.get("duration_s"),
               "master": master, "slave": slave, "netem": netem_stats,
               "recording": None if args.no_record else str(out / "session.rrd")}
     runtime.write_json(str(out / "metrics.json"), result)

@@ -8,6 +8,7 @@ than real time, so experiments run on it; tests check it agrees with live runs.
 """
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import heapq
 import json
@@ -213,7 +214,6 @@ EXAMPLES = """examples:
 
 
 def parse_args(argv):
-    import argparse
     p = argparse.ArgumentParser(prog="python -m dashboards offline", description=__doc__, epilog=EXAMPLES,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenario", default="lee2010", help="scenario name or TOML path (default lee2010)")
@@ -236,8 +236,8 @@ def parse_args(argv):
     p.add_argument("--summary-json", metavar="FILE", help="write the whole result here (with --seeds, every run's)")
     p.add_argument("--delays-from", metavar="RUN_DIR",
                    help="replay the network a live demo met (its proxy's recorded delays, aligned to its "
-                        "master's start) with that run's seed, scenario and loop, and print its live figures "
-                        "beside the offline ones; a `demo --seeds` directory does every run in it")
+                        "master's start) with that run's seed, scenario, loop and calibration, and print its "
+                        "live figures beside the offline ones; a `demo --seeds` directory does every run in it")
     p.add_argument("--bench", type=int, default=0, metavar="N",
                    help="time one first run and N warm runs (seeds seed+1 ... seed+N) and print the figures")
     a = p.parse_args(argv)
@@ -313,7 +313,8 @@ def live_network(run_dir: Path) -> dict:
     trace = f"trace {run_dir / 'netem.csv'}"
     return {"up": trace, "down": trace, "epoch": netem["epoch_monotonic_s"] - master["t0_monotonic_s"],
             "seed": int(master["seed"]), "scenario": master["scenario"], "particles": metrics["particles"],
-            "closed_loop": bool(master.get("closed_loop", {}).get("closed", False)), "live": metrics}
+            "closed_loop": bool(master.get("closed_loop", {}).get("closed", False)), "live": metrics,
+            "calibrate": metrics.get("calibrate")}          # None: recorded before 2026-12-22
 
 
 def _live_runs(path: str) -> list:
@@ -330,6 +331,8 @@ def _on_live_delays(a) -> dict:
     pairs = []
     for run_dir in _live_runs(a.delays_from):
         net = live_network(run_dir)
+        if net["calibrate"] is not None:        # who calibrated live calibrates here
+            a = argparse.Namespace(**{**vars(a), "calibrate": net["calibrate"]})
         cfg = dataclasses.replace(_config(a, net["seed"]), preset=None, up=net["up"], down=net["down"],
                                   epoch=net["epoch"], scenario=net["scenario"], particles=net["particles"],
                                   master={"closed_loop": net["closed_loop"]})

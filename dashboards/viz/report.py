@@ -54,8 +54,8 @@ def seeds_markdown(results: list) -> str:
         lp = r[side].get("loop", {})
         return lp.get("overruns") if what == "overruns" else lp.get("period_error_us", {}).get("p99")
 
-    def slash(values):
-        return " / ".join("–" if v is None else _fmt(v) for v in values)
+    def slash(values):                    # counts and µs, whole
+        return " / ".join("–" if v is None else f"{v:.0f}" for v in values)
     for r, f, m in zip(results, force, motion):
         lines.append(f"| {r['seed']} | " + " | ".join(_fmt(f.get(n)) for n in fnames) + " | "
                      + " | ".join(_fmt(m.get(n)) for n in mnames)
