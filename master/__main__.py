@@ -25,11 +25,7 @@ def parse_args(argv):
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--connect", type=runtime.address, required=True, metavar="HOST:PORT",
                    help="UDP address of the slave, or of the proxy in front of it")
-    runtime.add_common_args(p, "pf_contact", ["pf_contact", "pf", "kf", "ekf", "hold"], calibrate="on")
-    p.add_argument("--slave-calibrates", choices=("on", "off"), default="off",
-                   help="the slave's --calibrate (default off, as the slave's): the command replica then fits "
-                        "its samples too, but live it cannot follow what the slave adopts "
-                        "(docs/predict.md#self-calibration)")
+    runtime.add_common_args(p, "pf_contact", ["pf_contact", "pf", "kf", "ekf", "hold"])
     p.add_argument("--contact-input", choices=["command", "position"], default="command",
                    help="input u of the pf_contact force model: the slave's arm command as rebuilt from the "
                         "samples we sent (default) or this device's own position")
@@ -98,15 +94,14 @@ def run(argv=None) -> int:
         contact_input=args.contact_input, command_blend=args.command_blend,
         slave_predictor=args.slave_predictor, render=args.render,
         closed_loop=None if args.loop == "scenario" else args.loop == "closed",
-        calibrate=runtime.calibration(args.calibrate), slave_calibrates=runtime.calibration(args.slave_calibrates),
+        calibrate=runtime.calibration(args.calibrate),
         model_params=runtime.checked(with_param_files, DEFAULT_MODEL_PARAMS, args.params)), t0=t0)
     core.bank.warm_up()
     log.info("sending to %s:%d from %s:%d (%s); scenario %s for %.1f s, predictor %s, seed %d",
              host, port, *sock.getsockname()[:2], "authenticated" if key else "no key: replies from other addresses are rejected",
              sc.name, duration, args.predictor, args.seed)
-    log.info("%s loop, render %s; calibrating %s, the command replica assumes a slave that %s", "closed"
-             if core.closed_loop else "open", core.cfg.render, args.calibrate,
-             "calibrates (--slave-calibrates on)" if args.slave_calibrates == "on" else "does not (--slave-calibrates off)")
+    log.info("%s loop, render %s; calibrating %s; the command replica follows the motion model the slave "
+             "announces", "closed" if core.closed_loop else "open", core.cfg.render, args.calibrate)
     # the telemetry session before the link: opening it takes up to ~1 s, and the slave streams from
     # the handshake on, so its force samples would queue in our socket for that long before the first tick
     tel = telemetry.from_args(args, "master")
@@ -122,7 +117,8 @@ def run(argv=None) -> int:
                          "t0": core.t0, "render": core.cfg.render, "closed_loop": core.closed_loop})
     stop = runtime.StopFlag()
     pacer = Pacer(1.0 / core.cfg.dt, clock=clock)
-    stream = RemoteStream(Kind.FORCE, "force", log, peer="slave", on_restart=core.reset_session)
+    stream = RemoteStream(Kind.FORCE, "force", log, peer="slave", on_restart=core.reset_session,
+                          others={Kind.MODEL: lambda msg: core.on_slave_model(msg.values)})
     sent = 0
 
     def on_sample(t_s, now, msg):

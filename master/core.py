@@ -49,6 +49,7 @@ from predict.bank import finite as _finite
 from predict.bank import PredictorBank, component_seed, standard_specs, with_predictor as _with
 from predict import defaults
 from predict.models import NoiseStream
+from predict.selfcal import dynamics_from_vector
 from slave.command import CommandReplica
 from master import render
 from master.render.tdpa import PassivityObserver
@@ -450,7 +451,6 @@ class MasterConfig:
                                       # by slave.command.CommandReplica) or "position" (our own position)
     command_blend: float = 0.02       # the slave's command blend, for the replica (slave/command.py)
     slave_predictor: str = "pf"       # the slave's predictor in charge, for the replica
-    slave_calibrates: bool | str = False  # the slave self-calibrates its motion predictors: so does the replica
     render: str = "pf"                # how the force reaches the hand: none | pf | tdpa | mmt (master/render/)
     closed_loop: bool | None = None   # the rendered force acts on the hand; None: the scenario's
                                       # [operator.hand] enabled (lee2010: open, as in the paper)
@@ -500,7 +500,7 @@ class MasterCore:
         if cfg.contact_input not in ("command", "position"):
             raise ValueError(f"contact_input must be 'command' or 'position', got {cfg.contact_input!r}")
         self.replica = CommandReplica(cfg.command_blend, model_params=cfg.model_params.get("motion"),
-                                      slave_predictor=cfg.slave_predictor, slave_calibrates=cfg.slave_calibrates)
+                                      slave_predictor=cfg.slave_predictor)
         self.forward_delay = ForwardDelay()
         self.history = PositionHistory()          # pf_contact's input u over time
         self._before_first_tick: collections.deque = collections.deque()    # force samples that came before it
@@ -509,6 +509,7 @@ class MasterCore:
         self.motion_seq = 0
         self.last_arrival: float | None = None
         self.rejected_values = 0
+        self.rejected_announcements = 0
         self.fades = 0
         self.rejected_out_of_range = 0
         self.fade_latency: list[float] = []      # s from the last arrival to a zero rendered force
@@ -574,6 +575,16 @@ class MasterCore:
         if math.isfinite(delay) and 0.0 <= delay < 10.0:
             self.forward_delay.on_echo(delay)
             self._use_delay_estimate()
+
+    def on_slave_model(self, values) -> None:
+        """The slave's announcement of the motion model its predictor uses (predict.selfcal.dynamics_vector):
+        the replica follows it. One no fit could have made is counted and ignored."""
+        try:
+            version, params = dynamics_from_vector(values)
+        except ValueError:
+            self.rejected_announcements += 1
+            return
+        self.replica.follow(version, params)
 
     def _use_delay_estimate(self) -> None:
         """The replica takes samples in after the current forward-delay estimate (once there is one)."""
@@ -696,7 +707,6 @@ class MasterCore:
                        "stale_rendered_max_n": self.stale_rendered_max,
                        "max_rendered_n": self.max_rendered},
             "pf": pf,
-            # what the replica of a calibrating slave's command fitted (it should adopt what the slave does)
-            **({"replica": {k: v for k, v in self.replica.diagnostics().items()
-                            if k in ("fits", "refits_applied", "fitted")}} if self.cfg.slave_calibrates else {}),
+            # the slave's models the command replica followed (a calibrating slave announces them)
+            "replica": {**self.replica.diagnostics(), "rejected_announcements": self.rejected_announcements},
         }

@@ -53,6 +53,46 @@ FITTED = {"motion": ("q", "tau_v", "sigma", "obs_noise"), "force": ("q", "tau_v"
           "contact": ("side", "sigma", "k_min", "k_max", "f_max", "eps", "q_c", "q_b")}
 
 
+#: what a dynamics model's announcement holds (dynamics_vector): the fit's version, q, tau_v (0: none),
+#: sigma, then the noise law: 0 the start's, 1 Gaussian (sd), 2 Gamma (shape, scale, centred, outliers)
+DYNAMICS_VECTOR = 9
+
+
+def dynamics_vector(version: int, params: dict) -> np.ndarray:
+    """A fitted motion (or force) model as numbers a datagram carries: the slave announces the model its
+    arm's predictor uses, so the master's command replica (slave/command.py) predicts with the same."""
+    from .models import GammaNoise, GaussianNoise
+    law = params.get("obs_noise")
+    if law is None:
+        code = (0, 0, 0, 0, 0)
+    elif isinstance(law, GaussianNoise):
+        code = (1, law.sigma, 0, 0, 0)
+    elif isinstance(law, GammaNoise):
+        code = (2, law.shape, law.scale, float(law.centred), law.outliers)
+    else:
+        raise ValueError(f"no announcement for the noise law {law!r}")
+    tau = params.get("tau_v")
+    return np.array([version, params["q"], 0.0 if tau is None else tau, params["sigma"], *code], dtype=float)
+
+
+def dynamics_from_vector(v) -> tuple[int, dict]:
+    """(version, parameters) of an announcement; ValueError (one line) for one no fit could have made."""
+    from .models import GammaNoise, GaussianNoise
+    v = np.asarray(v, dtype=float)
+    if v.shape != (DYNAMICS_VECTOR,):
+        raise ValueError(f"a model announcement has {DYNAMICS_VECTOR} values, not {v.size}")
+    version, q, tau, sigma, kind, a, b, centred, outliers = v.tolist()
+    if not (np.all(np.isfinite(v)) and version >= 1 and version == int(version) and q > 0 and tau >= 0
+            and sigma > 0 and kind in (0, 1, 2)):
+        raise ValueError(f"implausible model announcement {v.tolist()}")
+    params = {"q": q, "tau_v": None if tau == 0 else tau, "sigma": sigma}
+    if kind == 1:
+        params["obs_noise"] = GaussianNoise(a)
+    elif kind == 2:
+        params["obs_noise"] = GammaNoise(a, b, centred=bool(centred), outliers=outliers)
+    return int(version), params
+
+
 #: the last few fits, by model and samples: the filters of one bank (pf, kf, ekf on one stream) see the
 #: same samples at the same counts, so each fit is made once (a fit is a pure function of them)
 _FITS: collections.OrderedDict = collections.OrderedDict()
@@ -315,6 +355,11 @@ class SelfCalibrating(Predictor):
         self._seen, self._next_count, self._next_fit = 0, FIRST_FIT, None
         self._job, self._since = None, []      # a background fit still running is forgotten
         self.inner.reset()
+
+    def in_use(self) -> dict:
+        """The parameters its filter was built with: the model's defaults, under the start (or the
+        first guess), the user's and the fit's."""
+        return {**self._model_defaults(), **self._base(), **self.fixed, **self.params}
 
     def diagnostics(self) -> dict:
         d = dict(self.inner.diagnostics())

@@ -123,6 +123,9 @@ def run(argv=None) -> int:
             for t, f_late, f_late_true in core.missed_samples:     # a late tick's catch-up: the sensor sampled on
                 sent += link.send(Kind.FORCE, f_late, sample_time_ns=round(t * 1e9), truth=f_late_true)
             sent += link.send(Kind.FORCE, f_sent, sample_time_ns=now_ns, truth=f_true)
+            model = core.model_announcement(now)         # the model we predict with, for the master's replica
+            if model is not None:
+                link.send(Kind.MODEL, model, sample_time_ns=now_ns)
         if core.origin is None:        # no master yet: nothing to record (the recorder's t0 is
             return False               # its first sample, which should be the master's start)
         publish(tel, now, core, state, f_true, f_sent)

@@ -12,9 +12,12 @@ to the jumps. ``blend = 0`` passes the estimate through.
 """
 from __future__ import annotations
 
+import collections
+
 import numpy as np
 
 from predict.defaults import MOTION as MOTION_MODEL_PARAMS
+from predict.selfcal import REPLAY_DYNAMICS
 
 
 class CommandBlender:
@@ -69,32 +72,56 @@ class CommandReplica:
     ``delay`` is the forward-delay estimate in seconds, set by the caller
     (``delay = ...``); the slave's ``max_horizon`` hold is reproduced too.
     ``slave_predictor`` is the slave's predictor in charge: a PF is replayed as
-    the Kalman filter, kf/ekf/hold as themselves.
+    the Kalman filter, kf/ekf/hold as themselves. A self-calibrating slave
+    announces each model its predictor adopts (``follow``): the replica then
+    predicts with it, brought up to date on the samples it has taken in, as the
+    slave's rebuilt filter is. Fitting the samples itself it would not follow:
+    it takes them in at estimated delays, so its fits land at other times and
+    can decide otherwise (live, a slave adopted q 0.09 while its replica kept
+    the start).
     """
 
     def __init__(self, blend: float = 0.02, model_params: dict | None = None, max_horizon: float = 0.3,
-                 delay: float = 0.0, slave_predictor: str = "pf", slave_calibrates: bool | str = False):
-        from predict import make_started
+                 delay: float = 0.0, slave_predictor: str = "pf"):
         kinds = {"pf": "kf", "kf": "kf", "ekf": "ekf", "hold": "hold"}
         if slave_predictor not in kinds:
             raise ValueError(f"slave predictor must be one of {list(kinds)}, got {slave_predictor!r}")
-        # a self-calibrating slave fits its model to these very samples: the replica fits them too
-        self._predictor = make_started(kinds[slave_predictor], "motion",
-                                       dict(MOTION_MODEL_PARAMS if model_params is None else model_params),
-                                       slave_calibrates, dim=4)
+        self._kind = kinds[slave_predictor]
+        self._start = dict(MOTION_MODEL_PARAMS if model_params is None else model_params)
+        self.followed, self.followed_params = 0, {}     # the slave's announced model: its version, parameters
+        self._predictor = self._build({})
+        self._taken: collections.deque = collections.deque(maxlen=REPLAY_DYNAMICS)   # (t, values) taken in
         self.blender = CommandBlender(blend)
         self.max_horizon = float(max_horizon)
         self.delay = float(delay)
         self._pending: list = []       # (sample time, values) sent but not yet at the slave
         self._i = 0
 
+    def _build(self, params: dict):
+        from predict import make
+        return make(self._kind, "motion", dim=4, **{**self._start, **params})
+
     def reset(self) -> None:
         self._predictor.reset()
         self.blender.reset()
+        self._taken.clear()
         self._pending, self._i = [], 0
+        self.followed, self.followed_params = 0, {}
+        self._predictor = self._build({})
+
+    def follow(self, version: int, params: dict) -> bool:
+        """The slave announced the model its predictor uses now (``version`` counts its fits adopted);
+        a new one is adopted: True. Repeats and older versions (reordered datagrams) are ignored."""
+        if version <= self.followed or self._kind == "hold":
+            return False
+        predictor = self._build(params)
+        for t, values in self._taken:
+            predictor.observe(t, values)
+        self._predictor, self.followed, self.followed_params = predictor, version, dict(params)
+        return True
 
     def diagnostics(self) -> dict:
-        return self._predictor.diagnostics()
+        return {"followed": self.followed, "fitted": dict(self.followed_params)}
 
     def sent(self, t: float, values) -> None:
         """A motion sample the master sent at (sample time) ``t``."""
@@ -104,7 +131,8 @@ class CommandReplica:
         """The slave's command at ``now`` as far as the master can tell; None before any sample is in."""
         pending, i = self._pending, self._i
         while i < len(pending) and pending[i][0] + self.delay <= now:
-            self._predictor.observe(*pending[i], arrival=now)      # taken in now, as the slave takes it
+            if self._predictor.observe(*pending[i], arrival=now):     # taken in now, as the slave takes it
+                self._taken.append(pending[i])
             i += 1
         if i > 1024:                    # keep the list short
             del pending[:i]

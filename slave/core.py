@@ -35,11 +35,15 @@ from netem.link.stats import duration_stats as _stats
 from predict.bank import finite as _finite
 from predict.bank import PredictorBank, component_seed, standard_specs, with_predictor as _with
 from predict.models import NoiseStream
+from predict.selfcal import dynamics_vector
 from slave.command import MOTION_MODEL_PARAMS, CommandBlender
 from slave.world import World
 
 #: Time step of the predictor-slope velocity feed-forward (s).
 VELOCITY_STEP = 0.005
+#: How often a self-calibrating slave announces its motion model to the master (s): a fit is adopted
+#: every 2 s at most, so the replica follows within a delay and this
+ANNOUNCE_EVERY_S = 0.25
 
 MOTION_GROUPS = {"position": slice(0, 3), "roll": slice(3, 4), "x": slice(0, 1)}
 
@@ -142,6 +146,7 @@ class SlaveCore:
             raise ValueError(f"unknown predictor {cfg.predictor!r}; choose from {self.bank.names}")
         self.evaluator = StreamEvaluator(self.bank.names, dim=4, groups=MOTION_GROUPS, record=cfg.record_series)
         self.tracking = TipTracking()
+        self._next_announcement = -math.inf
         self.noise_rng = np.random.default_rng(component_seed(cfg.seed, "slave.force_noise"))
         self._force_noise = None if cfg.force_noise is None else NoiseStream(cfg.force_noise, self.noise_rng, 3)
         self.last_arrival: float | None = None
@@ -298,6 +303,16 @@ class SlaveCore:
             self._frozen_target = np.array(self.world.state.tip, dtype=float)
         self.blender.hold(self._frozen_target)
         return self._frozen_target
+
+    def model_announcement(self, now: float):
+        """Every ANNOUNCE_EVERY_S, once a fit has replaced the start: the motion model the arm's predictor
+        uses (predict.selfcal.dynamics_vector), for the master's command replica; else None. Repeated, so
+        a lost datagram only delays it."""
+        p = self.bank.predictors[self.cfg.predictor]
+        if now < self._next_announcement or not getattr(p, "refits_applied", 0):
+            return None
+        self._next_announcement = now + ANNOUNCE_EVERY_S
+        return dynamics_vector(p.refits_applied, p.in_use())
 
     # -- results ------------------------------------------------------------
     def summary(self) -> dict:

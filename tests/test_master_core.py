@@ -44,6 +44,27 @@ def test_echo_alone_gives_an_estimate_and_bad_echoes_are_ignored():
     assert core.replica.delay == pytest.approx(0.05)
 
 
+def test_the_slaves_model_announcements_reach_the_replica_and_implausible_ones_are_counted():
+    """A valid announcement (predict.selfcal.dynamics_vector) is followed, Gamma law and all; one no fit
+    could have made (wrong length, non-finite, q <= 0, version 0, unknown law, bad law) is ignored and
+    counted, and the replica keeps the model it had."""
+    from predict.models import GammaNoise
+    from predict.selfcal import dynamics_vector
+    core = MasterCore(load_scenario("lee2010"), MasterConfig())
+    law = GammaNoise(2.0, 3e-4, outliers=0.01)
+    core.on_slave_model(dynamics_vector(1, {"q": 0.2, "tau_v": None, "sigma": 5e-4, "obs_noise": law}))
+    assert core.replica.diagnostics() == {"followed": 1, "fitted": {"q": 0.2, "tau_v": None, "sigma": 5e-4,
+                                                                    "obs_noise": law}}
+    good = dynamics_vector(2, {"q": 0.3, "tau_v": 0.1, "sigma": 4e-4})
+    bad = [good[:-1], np.r_[good, 0.0], np.where(np.arange(good.size) == 1, np.nan, good),
+           np.where(np.arange(good.size) == 1, -0.3, good), np.where(np.arange(good.size) == 0, 0.0, good),
+           np.where(np.arange(good.size) == 4, 3.0, good), np.where(np.arange(good.size) == 4, 2.0, good)]
+    for v in bad:
+        core.on_slave_model(v)
+    assert core.rejected_announcements == len(bad)
+    assert core.replica.followed == 1
+
+
 def test_unknown_contact_input_is_refused():
     with pytest.raises(ValueError, match="contact_input"):
         MasterCore(load_scenario("lee2010"), MasterConfig(contact_input="telepathy"))

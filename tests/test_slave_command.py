@@ -50,45 +50,68 @@ def _slave_and_replica(delay, blend=0.02, predictor="kf", calibrate=False):
     from slave.core import SlaveConfig, SlaveCore
     slave = SlaveCore(SlaveConfig(predictor=predictor, predictors=(predictor,), command_blend=blend,
                                   calibrate=calibrate))
-    return slave, CommandReplica(blend, delay=delay, slave_predictor=predictor, slave_calibrates=calibrate)
+    return slave, CommandReplica(blend, delay=delay, slave_predictor=predictor)
 
 
 @pytest.mark.parametrize("calibrate", [False, True])
 @pytest.mark.parametrize("predictor", ["kf", "ekf", "hold"])
 def test_replica_rebuilds_the_slave_command_exactly_when_the_delay_is_known(predictor, calibrate):
     """Same samples, same model, same blender: with the true forward delay the master's replica
-    gives the slave's arm command itself (to rounding), tick by tick, through a reach; a
-    self-calibrating slave too (the replica fits the same samples at the same arrivals)."""
+    gives the slave's arm command itself (to rounding), tick by tick, through reaches. A
+    self-calibrating slave announces each model it adopts; the replica, following it once the
+    announcement has come back, gives its command again, exactly."""
     from master.operator import min_jerk
-    delay = 0.0635                 # between ticks: no rounding ties on who sees a sample first
+    from predict.selfcal import dynamics_from_vector
+    delay, back = 0.0635, 0.0715   # between ticks: no rounding ties on who sees a sample first
     slave, replica = _slave_and_replica(delay, predictor=predictor, calibrate=calibrate)
     rng = np.random.default_rng(3)
     home = np.array(slave.world.state.tip, dtype=float)
     goal = home + np.array([0.04, 0.03, 0.0, 0.2])
-    pending = []
-    worst, n, first_in = 0.0, 0, float("inf")
-    for k in range(1500):
+    pending, announced = [], []
+    worst, n, first_in, adopted_until, adoptions = 0.0, 0, float("inf"), -1.0, 0
+    for k in range(4000):
         now = k * 1e-3
         if k % 20 == 0:
-            s = min(1.0, now / 1.0)
-            sample = home + (goal - home) * float(min_jerk(s)[0]) + rng.normal(0, 3e-4, 4)
+            s = float(min_jerk(1.0 - abs(1.0 - (now % 2.0)))[0])        # out and back every 2 s
+            sample = home + (goal - home) * s + rng.normal(0, 3e-4, 4)
             pending.append((now, sample))
             replica.sent(now, sample)
         while pending and pending[0][0] + delay <= now:
             t_s, v = pending.pop(0)
+            applied = getattr(slave.bank.predictors[predictor], "refits_applied", 0)
             slave.on_motion(t_s, now, v)
+            if getattr(slave.bank.predictors[predictor], "refits_applied", 0) != applied:
+                adoptions += 1             # until the replica has it (and the blends of the change are over)
+                adopted_until = now + back + 0.25 + 0.1
             first_in = min(first_in, now)
         slave.tick(now)
+        model = slave.model_announcement(now)
+        if model is not None:
+            announced.append((now + back, model))
+        while announced and announced[0][0] <= now:
+            replica.follow(*dynamics_from_vector(announced.pop(0)[1]))
         cmd = replica.command(now)
         if slave.bank.last_sample_time is None:      # the slave holds its tip; the replica has nothing
             assert cmd is None
             continue
-        if now < first_in + 0.12:     # the slave's first blends start from its tip, which only it knows (decays 20x a sample)
-            continue
+        if now < first_in + 0.12 or now < adopted_until:   # the slave's first blends start from its tip,
+            continue                                        # which only it knows (decays 20x a sample)
         worst = max(worst, float(np.max(np.abs(cmd - slave.blender._last_out))))
         n += 1
-    assert n > 1300
+    assert (adoptions > 0) == (calibrate and predictor != "hold"), adoptions
+    assert replica.followed == adoptions and n > 2500
     assert worst < 1e-9
+
+
+def test_replica_ignores_repeated_and_older_announcements():
+    from predict.selfcal import dynamics_from_vector, dynamics_vector
+    from slave.command import CommandReplica
+    replica = CommandReplica(slave_predictor="kf")
+    new = {"q": 0.5, "tau_v": 0.2, "sigma": 1e-3}
+    assert replica.follow(*dynamics_from_vector(dynamics_vector(2, new)))
+    assert not replica.follow(*dynamics_from_vector(dynamics_vector(2, new)))
+    assert not replica.follow(*dynamics_from_vector(dynamics_vector(1, {**new, "q": 9.0})))
+    assert replica.diagnostics() == {"followed": 2, "fitted": new}
 
 
 def test_replica_with_a_wrong_delay_is_off_by_about_the_motion_over_the_error():

@@ -189,29 +189,60 @@ def _fitting_processes() -> dict[int, int]:
     return out
 
 
+def _replica_follows(master: dict, slave: dict) -> None:
+    """The master's command replica predicts with the slave's motion model: the last one the slave
+    adopted, or the one before when the slave adopted it within the announcement's way back."""
+    applied, followed = slave["pf"]["refits_applied"], master["replica"]["followed"]
+    assert applied - 1 <= followed <= applied, (slave["pf"], master["replica"])
+    assert master["replica"]["rejected_announcements"] == 0
+
+
 @pytest.mark.slow
-def test_live_defaults_calibrate_the_master_only(live):
-    """The demo with its defaults: the master's contact PF fits the stream; the slave, whose fits the
-    master's command replica could not follow, keeps its parameters (docs/predict.md#self-calibration)."""
+def test_live_defaults_calibrate_both_sides_and_the_replica_follows_the_slave(live):
+    """The demo with its defaults: both sides fit their streams; the slave announces each motion model
+    it adopts and the master's command replica follows it (docs/predict.md#self-calibration)."""
     master, slave = live["metrics"]["master"], live["metrics"]["slave"]
-    assert master["pf"]["fits"] >= 1, master["pf"]
-    assert "fits" not in slave["pf"] and "replica" not in master, (slave["pf"], master.get("replica"))
+    assert master["pf"]["fits"] >= 1 and slave["pf"]["fits"] >= 1, (master["pf"], slave["pf"])
+    _replica_follows(master, slave)
 
 
 def test_live_calibration_fits_in_child_processes_that_end_with_the_run(tmp_path):
-    """--calibrate on: master and slave fit their streams in fitting processes while the loops run
-    (fits reach both summaries and the master's replica), and none of those processes outlives the
-    run."""
+    """Master and slave fit their streams in fitting processes while the loops run (fits reach both
+    summaries, and the slave's adopted models the master's replica), and none of those processes
+    outlives the run."""
     before = _fitting_processes()
     run = run_demo(tmp_path, "--no-record", "--calibrate", "on", "--seed", "3", "--duration", "4")
     master, slave = run["metrics"]["master"], run["metrics"]["slave"]
     assert master["pf"]["fits"] >= 1 and slave["pf"]["fits"] >= 1, (master["pf"], slave["pf"])
-    assert master["replica"]["fits"] >= 1, master["replica"]
+    _replica_follows(master, slave)
     deadline = time.monotonic() + 30           # one may be finishing a fit when its parent ends
     while (left := {pid: ppid for pid, ppid in _fitting_processes().items() if pid not in before}) \
             and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not left, left
+
+
+@pytest.mark.slow
+def test_live_replica_follows_the_motion_models_a_calibrating_slave_announces(tmp_path):
+    """Both sides start from a motion model far from the stream's (q 1e-6, tau_v 3 s): the slave's fits
+    replace it, and each model it adopts reaches the master over the link (MODEL datagrams, through
+    the proxy) and its command replica predicts with it."""
+    import signal
+    from support import system
+    bad = tmp_path / "motion.toml"
+    bad.write_text('model = "motion"\n[params]\nq = 1e-6\ntau_v = 3.0\n')
+    args = ("--params", str(bad), "--calibrate", "on")
+    n, s, m, _ = system(tmp_path, slave_args=args, master_args=args, master_duration=5.0)
+    assert m.wait(60) == 0, m.text()[-3000:]
+    assert s.stop(signal.SIGTERM) == 0 and n.stop(signal.SIGINT) == 0
+    master, slave = m.summary(), s.summary()
+    assert slave["pf"]["refits_applied"] >= 1, slave["pf"]
+    _replica_follows(master, slave)
+    assert master["replica"]["followed"] >= 1
+    if master["replica"]["followed"] == slave["pf"]["refits_applied"]:     # the last one: the very model
+        fitted = {**{"q": 1e-6, "tau_v": 3.0}, **slave["pf"]["fitted"]}
+        for k in ("q", "tau_v", "sigma"):
+            assert master["replica"]["fitted"][k] == pytest.approx(fitted[k], rel=1e-12), k
 
 
 @pytest.mark.slow

@@ -149,7 +149,7 @@ def run_one(args, quiet: bool = False) -> dict | None:
         master_argv = [py, "-m", "master", "--connect", f"127.0.0.1:{proxy_port}", "--loop", "closed",
                        "--predictor", args.master_predictor, "--slave-predictor", args.slave_predictor,
                        "--summary-json", str(out / "master.json"), *common, "--calibrate", on_off(master_calibrates),
-                       "--slave-calibrates", on_off(slave_calibrates), *([] if not args.no_record else ["--no-telemetry"])]
+                       *([] if not args.no_record else ["--no-telemetry"])]
         if args.duration:
             master_argv += ["--duration", str(args.duration)]
         master = Proc("master", master_argv, out, env)

@@ -29,6 +29,8 @@ from netem.link.stats import delay_stats
 #: Bytes on the wire of one motion / force datagram (header + values + truth), for rate limits.
 MOTION_BYTES = 120
 FORCE_BYTES = 112
+MODEL_BYTES = 128
+MODEL = object()                         # marks the slave's model announcements among the force samples
 
 
 @dataclass
@@ -53,8 +55,8 @@ class OfflineConfig:
     master: dict = field(default_factory=dict)   # e.g. {"predictors": ("hold",), "contact_input": "position"}
     slave: dict = field(default_factory=dict)    # e.g. {"predictors": ("pf", "hold"), "feedforward": "model"}
     noise_reading: str = "sensor"           # how the paper's Gamma(2, 3) enters: NOISE_READINGS below
-    calibrate: bool = False                 # both sides' predictors (and the master's command replica) learn
-                                            # their parameters from the stream, inline (predict/selfcal.py)
+    calibrate: bool = False                 # both sides' predictors learn their parameters from the stream,
+                                            # inline (predict/selfcal.py); the slave announces its model
     epoch: float = 0.0                      # simulated time of the delay processes' and traces' time 0
 
 
@@ -116,9 +118,8 @@ def build_cores(cfg: OfflineConfig):
     sc, model_params = _noise_reading(sc, cfg)
     common = dict(particles=cfg.particles, seed=cfg.seed, command_blend=cfg.command_blend,
                   model_params=model_params, record_series=cfg.keep_series, calibrate=cfg.calibrate)
-    slave_calibrates = cfg.slave.get("calibrate", cfg.calibrate)
     master = MasterCore(sc, MasterConfig.from_scenario(
-        sc, noise=cfg.noise, **{**common, "predictor": cfg.master_predictor, "slave_calibrates": slave_calibrates,
+        sc, noise=cfg.noise, **{**common, "predictor": cfg.master_predictor,
                                 "slave_predictor": cfg.slave_predictor, **cfg.master}))
     slave = SlaveCore(SlaveConfig.from_scenario(
         sc, noise=cfg.noise, **{**common, "predictor": cfg.slave_predictor, **cfg.slave}))
@@ -149,6 +150,9 @@ def run(cfg: OfflineConfig) -> dict:
         c0 = clock()
         while to_master and to_master[0][0] <= now:
             dep, _, t_s, vals, truth, fwd = heapq.heappop(to_master)
+            if truth is MODEL:
+                master.on_slave_model(vals)
+                continue
             got["force"] += 1
             delays["down"].append(dep - t_s)
             master.on_force(t_s, dep, vals, truth)
@@ -174,6 +178,11 @@ def run(cfg: OfflineConfig) -> dict:
         for dep in down.process(now, FORCE_BYTES):
             seq += 1
             heapq.heappush(to_master, (dep, seq, now, f_sent, f_true, echo))
+        model = slave.model_announcement(now)
+        if model is not None:             # through the same path: it may be late, reordered or lost
+            for dep in down.process(now, MODEL_BYTES):
+                seq += 1
+                heapq.heappush(to_master, (dep, seq, now, model, MODEL, None))
 
     m_sum, s_sum = master.summary(), slave.summary()
     m_sum["samples"] = {"sent": sent["motion"], "received": got["force"],

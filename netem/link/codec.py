@@ -53,13 +53,16 @@ VERSION = 2          # 2: HAS_NONCES and CHALLENGE (the keyed handshake, docs/li
 class Kind(enum.IntEnum):
     """Message kinds (docs/link.md). HELLO opens a session: the initiator's nonce. CHALLENGE is
     the responder's answer: both nonces; with a key, session keys are derived from them and the
-    responder pairs only when data tagged with those keys arrives. BYE ends a session."""
+    responder pairs only when data tagged with those keys arrives. BYE ends a session. MODEL: the
+    parameters of the model the sender's predictor uses (a self-calibrating slave's, for the master's
+    command replica; predict.selfcal.dynamics_vector)."""
     MOTION = 1
     FORCE = 2
     HEARTBEAT = 3
     HELLO = 4
     BYE = 5
     CHALLENGE = 6
+    MODEL = 7
 
 
 #: kinds tagged with the handshake key (all others with the session's keys)

@@ -91,10 +91,8 @@ def nonnegative_float(text: str) -> float:
     return _number(text, 0)
 
 
-def add_common_args(p: argparse.ArgumentParser, default_predictor: str, predictors: list[str],
-                    calibrate: str = "off") -> None:
-    """The options master and slave share; ``calibrate`` is --calibrate's default (the master's is on,
-    the slave's off: docs/predict.md#self-calibration)."""
+def add_common_args(p: argparse.ArgumentParser, default_predictor: str, predictors: list[str]) -> None:
+    """The options master and slave share."""
     p.add_argument("--scenario", default="lee2010",
                    help="scenario name (packaged: lee2010, free) or path to a TOML file (default lee2010)")
     p.add_argument("--predictor", default=default_predictor, choices=predictors,
@@ -127,20 +125,21 @@ def add_common_args(p: argparse.ArgumentParser, default_predictor: str, predicto
     p.add_argument("--params", action="append", metavar="FILE.toml", default=None,
                    help="model parameters from `python -m predict fit` (repeatable; each file names its model) "
                         "instead of the calibrated defaults")
-    p.add_argument("--calibrate", choices=("on", "off"), default=calibrate,
+    p.add_argument("--calibrate", choices=("on", "off"), default="on",
                    help="the predictors learn their models' parameters from the stream as it arrives, starting "
-                        f"from the defaults, fitted in a low-priority child process (default {calibrate}; "
-                        "predict/selfcal.py, docs/predict.md#self-calibration)")
+                        "from the defaults, fitted in a low-priority child process (default on; a slave "
+                        "announces its motion model to the master's command replica; "
+                        "docs/predict.md#self-calibration)")
     p.add_argument("--realtime", action="store_true", help="ask for SCHED_FIFO (says so when not permitted)")
     p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
 
 
 def add_calibrate_sides(p: argparse.ArgumentParser) -> None:
     """--calibrate for what drives both sides (demo, offline): the live processes' defaults unless told."""
-    p.add_argument("--calibrate", choices=("master", "on", "off"), default="master",
-                   help="whose predictors learn their parameters from the stream: the master's (default, as "
-                        "the live processes' defaults), both sides' (on; the master's replica of the slave's "
-                        "command fits too) or none (off); docs/predict.md#self-calibration")
+    p.add_argument("--calibrate", choices=("on", "master", "off"), default="on",
+                   help="whose predictors learn their parameters from the stream: both sides' (default, as "
+                        "the live processes' defaults; the slave announces its motion model to the master's "
+                        "command replica), the master's only, or none (off); docs/predict.md#self-calibration")
 
 
 def calibrating_sides(choice: str) -> tuple[bool, bool]:

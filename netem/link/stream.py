@@ -81,11 +81,14 @@ class RemoteStream:
     counts samples that arrive before the link has a clock-offset estimate
     (their time stamps cannot be put on our clock yet), keeps converted sample
     times increasing, tracks the delays, and publishes the received values.
-    ``summary`` adds the receive-side figures to the process summary.
+    ``summary`` adds the receive-side figures to the process summary. Messages
+    of the kinds in ``others`` go to their handler as they come (no sample time).
     """
 
-    def __init__(self, kind, name: str, log, on_restart, on_new_peer=None, peer: str = "peer"):
+    def __init__(self, kind, name: str, log, on_restart, on_new_peer=None, peer: str = "peer",
+                 others: dict | None = None):
         self.kind, self.name, self.log, self.peer = kind, name, log, peer
+        self.others = dict(others or {})
         self.on_restart, self.on_new_peer = on_restart, on_new_peer
         self.delays = DelayTracker()
         self.clock = SampleClock()
@@ -98,6 +101,8 @@ class RemoteStream:
         out = []
         for msg in link.receive():
             if msg.kind != self.kind:
+                if msg.kind in self.others:
+                    self.others[msg.kind](msg)
                 continue
             self.received += 1
             old = self.resync.session
