@@ -303,7 +303,15 @@ def fit_contact(y, u, sigma: float | None = None) -> dict:
             continue
         # the obstacle's side: contact happens where u is larger (+1) or smaller (-1) than in free space
         off = ~on
-        side.append(math.nan if not off.any() else 1.0 if np.median(u[on, a]) > np.median(u[off, a]) else -1.0)
+        s = math.nan if not off.any() else 1.0 if np.median(u[on, a]) > np.median(u[off, a]) else -1.0
+        if off.any() and np.sign(k) != np.sign(np.median(y[on, a]) - np.median(y[off, a])) * s:
+            # a hinge's force grows with the penetration: its slope has the sign of its level (from free
+            # space's) times its side, whichever the sign convention. One that falls as the input goes
+            # deeper is no hinge of u (live lee2010, seed 0, one demo: a fit of sign -1 on side +1, where
+            # the force on the tip is negative, replaced the start and the PF was 1.32x hold-last)
+            side.append(0.0)
+            continue
+        side.append(s)
         slopes.append(k)
         explained.append(on.sum() * (np.var(y[on, a]) - np.var(resid)))
         misfits.append(_effective_misfit(resid, np.flatnonzero(on)))

@@ -175,6 +175,29 @@ def test_fitted_contact_recovers_sign_side_and_stiffness(k, sign):
     assert k_hat == pytest.approx(k, rel=0.3), got
 
 
+@pytest.mark.parametrize("side", [1.0, -1.0])
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_a_contact_force_that_falls_as_the_input_goes_deeper_is_no_hinge(sign, side):
+    """The slope of force against u gives the sign convention only when it agrees with the force's
+    level and side: a force whose magnitude falls with the penetration (presses read through a lagging
+    arm) says nothing about the convention, and the fit finds no hinge rather than the other sign; the
+    same stream with the magnitude growing is a hinge of that sign."""
+    rng = np.random.default_rng(7)
+    u = np.zeros((4000, 3))
+    u[:, 0] = side * 0.02 * np.sin(np.linspace(0, 12, 4000))       # wall at 0.01 on the side given
+    pen = np.maximum(side * u[:, 0] - 0.01, 0.0)
+    inside = pen > 0
+    for grows, want in ((False, None), (True, sign)):
+        f = np.zeros_like(u)
+        mag = 300.0 * pen if grows else np.where(inside, 4.0 - 300.0 * pen, 0.0)   # 4 N falling to 1 N
+        f[:, 0] = -side * sign * mag
+        got = fit_contact(f + rng.normal(0, 0.05, f.shape), u)
+        if want is None:
+            assert not got["contact"], got
+        else:
+            assert got["contact"] and got["sign"] == want and got["side"][0] == side, got
+
+
 @pytest.mark.parametrize("sign", [1.0, -1.0])
 def test_rls_hinge_recovers_an_exact_hinge_in_either_convention(sign):
     """Noise-free but for a tiny dither: after a few contacts the baseline predicts the hinge exactly."""
