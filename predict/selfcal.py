@@ -112,12 +112,13 @@ def _fit_samples(model: str, t, y, a, u) -> dict | None:
         return None
 
 
-def _fitted(model: str, hist, t, y, a, elsewhere: bool = False) -> dict | None:
+def _fitted(model: str, kept: "Samples", elsewhere: bool = False) -> dict | None:
     """The model's fit of the samples (a fresh dict), or None while there are too few; ``elsewhere``:
     made in the fitting process (the calling thread waits without the GIL)."""
-    key = (model, len(hist), t[0], t[-1], float(a.sum()), float(y.sum()), y[-1].tobytes(), hist[-1][2] is None)
+    t, y, a = kept.t, kept.y, kept.arrival
+    key = (model, t.size, t[0], t[-1], float(a.sum()), float(y.sum()), y[-1].tobytes(), kept.u is None)
     if key not in _FITS:
-        u = np.array([h[2] for h in hist]) if model == "contact" and hist[0][2] is not None else None
+        u = kept.u if model == "contact" else None
         _FITS[key] = (_fit_elsewhere if elsewhere else _fit_samples)(model, t, y, a, u)
         while len(_FITS) > _FITS_KEPT:
             _FITS.popitem(last=False)
@@ -279,6 +280,52 @@ def _low_priority() -> None:
         pass
 
 
+class Samples(collections.namedtuple("Samples", "t y u arrival")):
+    """Kept samples in arrival order: times (N,), values (N, D), inputs (N, D) or None (when any of
+    them came without one), arrival times (N,)."""
+
+    def rows(self, last: int | None = None):
+        """(t, y, u) of each sample, of the ``last`` ones if given (a rebuilt filter's replay)."""
+        lo = 0 if last is None else max(0, self.t.size - last)
+        for i in range(lo, self.t.size):
+            yield self.t[i], self.y[i], None if self.u is None else self.u[i]
+
+
+class _Kept:
+    """The last ``keep`` samples in preallocated arrays (a ring): a fit's snapshot is four array copies
+    (tens of us for 5,000), not 5,000 tuples turned into arrays (1 ms per array, in one call that holds
+    the GIL: the 1 kHz loop thread waited for it, and the master's period error p99 was 785 us with
+    calibration against 41 us without, 5 demos each back to back)."""
+
+    def __init__(self, keep: int, dim: int):
+        self.keep = int(keep)
+        self.t, self.arrival = np.empty(self.keep), np.empty(self.keep)
+        self.y, self.u = np.empty((self.keep, dim)), np.empty((self.keep, dim))
+        self.has_u = np.zeros(self.keep, dtype=bool)
+        self.clear()
+
+    def clear(self) -> None:
+        self.n = 0                             # samples appended since the last clear
+
+    def __len__(self) -> int:
+        return min(self.n, self.keep)
+
+    def append(self, t: float, y, u, arrival: float) -> None:
+        i = self.n % self.keep
+        self.t[i], self.y[i], self.arrival[i] = t, y, arrival
+        self.has_u[i] = u is not None
+        if u is not None:
+            self.u[i] = u
+        self.n += 1
+
+    def snapshot(self) -> Samples:
+        n = len(self)
+        order = np.arange(self.n - n, self.n) % self.keep
+        has_u = self.has_u[order]
+        return Samples(self.t[order], self.y[order], self.u[order] if n and has_u.all() else None,
+                       self.arrival[order])
+
+
 class SelfCalibrating(Predictor):
     def __init__(self, build, model: str, dim: int, fixed: dict | None = None, *, start: dict | None = None,
                  refit_s: float = 2.0, keep: int = 5000, relative_change: float = 0.2, background: bool = False):
@@ -301,7 +348,7 @@ class SelfCalibrating(Predictor):
         self.contact_seen = False              # contact: a fit has seen the force follow the input
         self.fits = 0
         self.refits_applied = 0
-        self._hist: collections.deque = collections.deque(maxlen=keep)   # (t, y, u, arrival)
+        self._kept = _Kept(keep, dim)
         self._now = -math.inf                  # the latest time predicted at: an arrival time's proxy
         self._seen, self._next_count, self._next_fit = 0, FIRST_FIT, None
         self._excited = True                   # the last fit saw movement beyond the noise
@@ -322,10 +369,10 @@ class SelfCalibrating(Predictor):
         y = np.asarray(value, dtype=float).reshape(self.dim)
         arrival = max(sample_time, self._now) if arrival is None else arrival
         self._poll()                           # a finished background fit first: this sample goes to its filter
-        sample = (float(sample_time), y.copy(), None if u is None else np.asarray(u, float).copy(), float(arrival))
-        self._hist.append(sample)
+        u_kept = None if u is None else np.asarray(u, float).reshape(self.dim)
+        self._kept.append(float(sample_time), y, u_kept, float(arrival))
         if self._job is not None:
-            self._since.append(sample)
+            self._since.append((float(sample_time), y.copy(), None if u_kept is None else u_kept.copy()))
         ok = self.inner.observe(sample_time, self.sign * y, u)
         if ok:
             self._newest = y
@@ -345,12 +392,12 @@ class SelfCalibrating(Predictor):
         """The inner filter's estimate; until the first fit, without start parameters, the newest sample
         (a hold: defaults made for another scene could do worse than not predicting)."""
         self._now = max(self._now, t)
-        if not self.refits_applied and self._hist and not self.start:
+        if not self.refits_applied and len(self._kept) and not self.start:
             return self._newest.copy()
         return self.sign * self.inner.predict(t, u)
 
     def reset(self) -> None:
-        self._hist.clear()
+        self._kept.clear()
         self._now = -math.inf
         self._seen, self._next_count, self._next_fit = 0, FIRST_FIT, None
         self._job, self._since = None, []      # a background fit still running is forgotten
@@ -373,20 +420,21 @@ class SelfCalibrating(Predictor):
         """Fit the kept samples; inline, or (background) in the fitting process via the refit thread,
         adopted when it is done."""
         if not self.background:
-            decision = self._decide(self._hist)
+            kept = self._kept.snapshot()
+            decision = self._decide(kept)
             if decision is not None:
-                self._adopt(decision, self._rebuilt(decision, self._hist), ())
+                self._adopt(decision, self._rebuilt(decision, kept), ())
             return
         if self._job is None:
-            hist = list(self._hist)
-            self._job = _refit_thread(self.model).submit(lambda: self._work(hist))
+            kept = self._kept.snapshot()
+            self._job = _refit_thread(self.model).submit(lambda: self._work(kept))
             self._since = []
 
-    def _work(self, hist):
+    def _work(self, kept: Samples):
         """On the refit thread: the decision and, if it changes the model, the rebuilt filter (the loop
         thread changes none of what this reads until it adopts the result)."""
-        decision = self._decide(hist)
-        return decision, None if decision is None else self._rebuilt(decision, hist)
+        decision = self._decide(kept)
+        return decision, None if decision is None else self._rebuilt(decision, kept)
 
     def _poll(self) -> None:
         """Adopt a finished background fit, with the samples that arrived while it ran."""
@@ -402,13 +450,11 @@ class SelfCalibrating(Predictor):
                 self._adopt(decision, inner, self._since)
             self._since = []
 
-    def _decide(self, hist) -> dict | None:
-        """What a fit of ``hist`` changes: None without a fit (too few samples); else the fit's flags and,
+    def _decide(self, kept: Samples) -> dict | None:
+        """What a fit of ``kept`` changes: None without a fit (too few samples); else the fit's flags and,
         under "params", the parameters to rebuild with (None: keep the ones in use). Reads, never writes."""
-        t = np.array([h[0] for h in hist])
-        y = np.array([h[1] for h in hist])
-        a = np.array([h[3] for h in hist])
-        got = _fitted(self.model, hist, t, y, a, elsewhere=self.background)
+        t, y, a = kept.t, kept.y, kept.arrival
+        got = _fitted(self.model, kept, elsewhere=self.background)
         if got is None:
             return None
         cost = got.pop("cost", None)
@@ -448,14 +494,13 @@ class SelfCalibrating(Predictor):
             return keep
         return {**keep, "params": new, "sign": sign}
 
-    def _rebuilt(self, decision: dict, hist):
-        """A filter with the decision's parameters that has seen ``hist`` (None: nothing to rebuild)."""
+    def _rebuilt(self, decision: dict, kept: Samples):
+        """A filter with the decision's parameters that has seen ``kept`` (None: nothing to rebuild)."""
         if decision["params"] is None:
             return None
         inner = self._build_fn(**{**self._base(), **self.fixed, **decision["params"]})
-        if self.model != "contact":            # dynamics forget their start: the last samples bring them up to date
-            hist = list(hist)[-REPLAY_DYNAMICS:]
-        for ts, yy, uu, _ in hist:             # the recent samples, into the rebuilt filter
+        # dynamics forget their start: the last samples bring them up to date
+        for ts, yy, uu in kept.rows(None if self.model == "contact" else REPLAY_DYNAMICS):
             inner.observe(ts, decision["sign"] * yy, uu)
         return inner
 
@@ -469,7 +514,7 @@ class SelfCalibrating(Predictor):
         self.sign, self.params = decision["sign"], decision["params"]
         self._params_excited = decision["excited"]
         self.refits_applied += 1
-        for ts, yy, uu, _ in since:            # what arrived while a background fit ran
+        for ts, yy, uu in since:               # what arrived while a background fit ran
             inner.observe(ts, self.sign * yy, uu)
         self.inner = inner
 
