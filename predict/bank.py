@@ -119,8 +119,8 @@ class PredictorBank:
 
     def warm_up(self, value=None, u=None) -> None:
         """Exercise every code path once, then reset, and wait for the fitting process of background
-        self-calibration (this bank's or another's, e.g. the master's command replica): JIT compilation and first-call costs happen here, before a 1 kHz loop
-        starts, not on its first samples."""
+        self-calibration (this bank's or another's in this process): JIT compilation and first-call
+        costs happen here, before a 1 kHz loop starts, not on its first samples."""
         y = np.zeros(self.dim) if value is None else np.asarray(value, dtype=float)
         u0 = np.zeros(self.dim) if u is None else u
         # jumps of a unit make the weights degenerate, so resampling is compiled too

@@ -269,8 +269,8 @@ def serve_fits() -> None:
 
 
 def _low_priority() -> None:
-    """A refit thread or the fitting process at the lowest normal priority: a thread inherits its creator's policy, and a
-    SCHED_FIFO loop's fitting thread would otherwise take the cores from the loops. Not SCHED_IDLE: a
+    """A refit thread or the fitting process at the lowest normal priority: a thread inherits its
+    creator's policy, and a SCHED_FIFO loop's fitting thread would otherwise take the cores from the loops. Not SCHED_IDLE: a
     starved thread that holds the GIL stalls the loop thread waiting for it, and its fits land
     seconds late (Linux; elsewhere a no-op)."""
     try:

@@ -88,25 +88,22 @@ class CommandReplica:
             raise ValueError(f"slave predictor must be one of {list(kinds)}, got {slave_predictor!r}")
         self._kind = kinds[slave_predictor]
         self._start = dict(MOTION_MODEL_PARAMS if model_params is None else model_params)
-        self.followed, self.followed_params = 0, {}     # the slave's announced model: its version, parameters
-        self._predictor = self._build({})
         self._taken: collections.deque = collections.deque(maxlen=REPLAY_DYNAMICS)   # (t, values) taken in
         self.blender = CommandBlender(blend)
         self.max_horizon = float(max_horizon)
         self.delay = float(delay)
-        self._pending: list = []       # (sample time, values) sent but not yet at the slave
-        self._i = 0
+        self.reset()
 
     def _build(self, params: dict):
         from predict import make
         return make(self._kind, "motion", dim=4, **{**self._start, **params})
 
     def reset(self) -> None:
-        self._predictor.reset()
+        """A new session: the start's model, nothing sent or taken in."""
         self.blender.reset()
         self._taken.clear()
-        self._pending, self._i = [], 0
-        self.followed, self.followed_params = 0, {}
+        self._pending, self._i = [], 0    # (sample time, values) sent but not yet at the slave
+        self.followed, self.followed_params = 0, {}     # the slave's announced model: its version, parameters
         self._predictor = self._build({})
 
     def follow(self, version: int, params: dict) -> bool:
