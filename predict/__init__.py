@@ -5,6 +5,8 @@
 """
 from __future__ import annotations
 
+import functools
+
 from . import metrics, models
 from .base import HoldLast, Predictor
 from .kalman import ExtendedKalmanFilter, KalmanFilter
@@ -27,7 +29,8 @@ def make(kind: str, model="motion", particles=200, seed=0, dim=1, calibrate: boo
         raise ValueError(f"calibrate must be False, True or 'background', got {calibrate!r}")
     if calibrate and kind not in ("hold", "rls"):
         from .selfcal import SelfCalibrating
-        return SelfCalibrating(lambda **p: make(kind, model, particles, seed, dim, **p), model, dim,
+        build = functools.partial(make, kind, model, particles, seed, dim)    # picklable: the fitting process rebuilds
+        return SelfCalibrating(build, model, dim,
                                fixed=params, start=start, background=calibrate == "background")
     if kind not in FILTERS:
         raise ValueError(f"unknown filter {kind!r}; choose one of {list(FILTERS)}")

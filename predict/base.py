@@ -1,7 +1,9 @@
 """The predictor protocol: sample-time ordering, counters and input checks, shared by all filters."""
 from __future__ import annotations
 
+import collections
 import math
+import time
 
 import numpy as np
 
@@ -119,3 +121,31 @@ class HoldLast(Predictor):
 
     def _predict(self, tau, u):
         return self._y.copy()
+
+
+#: the loop time a replacement filter may take per call to catch up (CatchingUp.step)
+CATCH_UP_S = 60e-6
+
+
+class CatchingUp:
+    """A rebuilt filter brought up to date a few samples per call before it replaces the one in use
+    (self-calibration's new fit, the command replica's followed model): replaying hundreds of samples
+    in one call would overrun a 1 kHz loop by milliseconds. The one in use keeps observing meanwhile;
+    ``add`` queues each such sample for the replacement too."""
+
+    def __init__(self, predictor: Predictor, samples=()):
+        self.predictor = predictor
+        self._queue = collections.deque(samples)      # (sample_time, value, u) still to observe
+
+    def add(self, sample_time, value, u=None) -> None:
+        self._queue.append((sample_time, value, u))
+
+    def step(self) -> bool:
+        """Observe queued samples for up to CATCH_UP_S (at least two, so it gains on new arrivals);
+        True once it has seen them all."""
+        queue, observe = self._queue, self.predictor.observe
+        start, n = time.perf_counter(), 0
+        while queue and (n < 2 or time.perf_counter() - start < CATCH_UP_S):
+            observe(*queue.popleft())
+            n += 1
+        return not queue

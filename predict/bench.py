@@ -136,4 +136,15 @@ def run(reps=2000, quick=False):
         label = (kind + ' ' + model + ' dim=' + str(dim) + (' (master params)' if extra is MASTER_CONTACT else '')
                  + (' (Gamma noise law)' if extra is gamma else ''))
         print(f"{label:44s} {us:10.1f}")
+    print("the same, self-calibrating as live (fits in the fitting process, adopted meanwhile), and not:")
+    from .selfcal import wait_for_fitting
+    for kind, model, dim, u in (("pf", "force", 3, None), ("kf", "force", 3, None),
+                                ("pf", "contact", 3, np.array([0.3, 0.0, 0.05]))):
+        start = MASTER_CONTACT if model == "contact" else defaults.FORCE
+        plain = make(kind, model=model, dim=dim, seed=0, **start)
+        calibrating = make(kind, model=model, dim=dim, seed=0, calibrate="background", start=start)
+        wait_for_fitting()
+        us = [_median_us(filter_pair(p, 100, 1000.0, reps, dim=dim, u=u), reps) for p in (plain, calibrating)]
+        print(f"{kind + ' ' + model + ' dim=' + str(dim) + ' calibrating / not':44s} {us[1]:10.1f} {us[0]:10.1f}"
+              f"  ({calibrating.fits} fits)")
     return rows

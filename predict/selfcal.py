@@ -23,7 +23,7 @@ import threading
 import numpy as np
 
 from . import defaults, fit
-from .base import Predictor
+from .base import CatchingUp, Predictor
 
 log = logging.getLogger(__name__)
 _PACKAGE_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -112,30 +112,29 @@ def _fit_samples(model: str, t, y, a, u) -> dict | None:
         return None
 
 
-def _fitted(model: str, kept: "Samples", elsewhere: bool = False) -> dict | None:
-    """The model's fit of the samples (a fresh dict), or None while there are too few; ``elsewhere``:
-    made in the fitting process (the calling thread waits without the GIL)."""
+def _fitted(model: str, kept: "Samples") -> dict | None:
+    """The model's fit of the samples (a fresh dict), or None while there are too few."""
     t, y, a = kept.t, kept.y, kept.arrival
     key = (model, t.size, t[0], t[-1], float(a.sum()), float(y.sum()), y[-1].tobytes(), kept.u is None)
     if key not in _FITS:
         u = kept.u if model == "contact" else None
-        _FITS[key] = (_fit_elsewhere if elsewhere else _fit_samples)(model, t, y, a, u)
+        _FITS[key] = _fit_samples(model, t, y, a, u)
         while len(_FITS) > _FITS_KEPT:
             _FITS.popitem(last=False)
     got = _FITS[key]
     return None if got is None else dict(got)
 
 
-#: background fits run on one worker thread per model, which decides and rebuilds: a rebuild waits only
-#: for its own kind's (on one shared thread, before the fitting process, a contact fit queued behind a
-#: bank's force fits landed 1.5-3 s late live). Cost per fit on a 5 s lee2010 run (fit + rebuilt filter):
-#: contact 16 ms, motion 10-20 ms, force 60 ms (1 kHz dynamics)
+#: background fits are sent from one worker thread per model: a rebuild waits only for its own kind's
+#: (on one shared thread, a contact fit queued behind a bank's force fits landed 1.5-3 s late live).
+#: Cost per fit on a 5 s lee2010 run (fit + decision + rebuilt filter): contact 16 ms, motion 10-20 ms,
+#: force 60 ms (1 kHz dynamics)
 _REFIT_THREADS: dict = {}
-#: ... and each has the fit itself made in the process's one fitting process (FitProcess: a contact fit
-#: waits there at most for a running force fit, tens of ms). Made on the refit thread, a force fit
-#: took 44-88 ms of the loop process's CPU, most of it holding the GIL; now the thread waits for the
-#: process without it and spends at most 13 ms of CPU per fit, on arrays, the decision and the rebuilt
-#: filter (thread CPU time, lee2010 live master, seed 0: 0.1 s in a 5 s run)
+#: ... and each has the whole of its work -- fit, decision, rebuilt filter -- made in the process's one
+#: fitting process (FitProcess; a contact fit waits there at most for a running force fit, tens of ms):
+#: the thread waits for it without the GIL. Python on a loop process's second thread takes the GIL
+#: from the loop thread for up to the 0.2 ms switch interval at a time: the decision alone is 1.3 ms
+#: of numpy per force decision, the force fit 44-88 ms, a contact PF's rebuild 150 ms.
 _REFIT_MADE = threading.Lock()
 
 
@@ -161,22 +160,27 @@ def wait_for_fitting(timeout: float = 30.0) -> None:
         _FITTING.give_up(f"not ready after {timeout:g} s")
 
 
-def _fit_elsewhere(model: str, *samples) -> dict | None:
-    """``_fit_samples`` in the fitting process; here when it has failed (then always: a process that
-    failed once is not tried again); None once this process is ending."""
+def _elsewhere(work, *args):
+    """``work(*args)`` in the fitting process; here when that failed (then always: a process that
+    failed once is not tried again) or ``work`` cannot be sent (a filter built by a lambda); nothing
+    once this process is ending (_Unavailable)."""
     try:
-        return _FITTING.fit(model, *samples)
+        return _FITTING.call(work, *args)
     except _Unavailable:
-        return None if _FITTING.ending else _fit_samples(model, *samples)
+        if _FITTING.ending:
+            raise
+        return work(*args)
 
 
 class _Unavailable(Exception):
-    """The fitting process cannot make this fit (it failed, or this process is ending)."""
+    """The fitting process cannot do this work (it failed, this process is ending, or the work cannot
+    be pickled)."""
 
 
 class FitProcess:
-    """A child Python that makes this process's background fits: ``fit(model, t, y, a, u)`` sends the
-    samples down its stdin and reads ``_fit_samples``' answer back (pickled), one request at a time.
+    """A child Python that makes this process's background fits: ``call(work, *args)`` sends the work
+    (a picklable function or bound method) and its arguments down its stdin and reads the result back
+    (pickled), one request at a time.
     It ends when its stdin closes, which is when this process ends, however it ends; in a session of
     its own, so a terminal's signals are for its parent. A plain subprocess, not multiprocessing: a
     spawned pool worker re-imports the parent's main module, which a user's unguarded script does not
@@ -201,14 +205,19 @@ class FitProcess:
             self.ready.set()
         threading._register_atexit(self.end)   # before the refit threads are joined, which may wait for it
 
-    def fit(self, model: str, *samples):
-        """The child's answer; _Unavailable when it has failed (said once) or this process is ending."""
+    def call(self, work, *args):
+        """The child's result of ``work(*args)``; _Unavailable when the work cannot be pickled, the
+        child has failed (said once) or this process is ending."""
+        try:
+            request = pickle.dumps((work, args), protocol=pickle.HIGHEST_PROTOCOL)
+        except Exception:                       # e.g. a filter built by a lambda: the caller does it
+            raise _Unavailable from None
         self.ready.wait()
         with self._one_at_a_time:
             if self.failed or self.ending:
                 raise _Unavailable
             try:
-                pickle.dump((model, *samples), self._child.stdin, protocol=pickle.HIGHEST_PROTOCOL)
+                self._child.stdin.write(request)
                 self._child.stdin.flush()
                 ok, value = pickle.load(self._child.stdout)
             except Exception as e:              # a dead child, a broken or garbled pipe
@@ -217,7 +226,7 @@ class FitProcess:
                 self.give_up(f"the fitting process failed ({e!r})")
                 raise _Unavailable from None
         if not ok:
-            raise value                         # the fit's own error, as if it had been made here
+            raise value                         # the work's own error, as if it had been done here
         return value
 
     def give_up(self, why: str) -> None:
@@ -255,11 +264,11 @@ def serve_fits() -> None:
         answers.flush()
         while True:
             try:
-                request = pickle.load(requests)
+                work, args = pickle.load(requests)
             except EOFError:
                 return
             try:
-                answer = (True, _fit_samples(*request))
+                answer = (True, work(*args))
             except Exception as e:              # the caller raises it, as a fit made there would
                 answer = (False, e)
             pickle.dump(answer, answers, protocol=pickle.HIGHEST_PROTOCOL)
@@ -331,9 +340,10 @@ class SelfCalibrating(Predictor):
                  refit_s: float = 2.0, keep: int = 5000, relative_change: float = 0.2, background: bool = False):
         """``build(**params)`` makes the inner filter; ``fixed`` are the user's parameters (kept),
         ``start`` the ones to begin with until a fit replaces them (e.g. calibrated defaults).
-        ``background``: fits are made in the fitting process and rebuilt on a refit thread, so a live
-        loop never waits for one (10-200 ms); the result is adopted at the first sample after it is
-        done (not reproducible to the sample: the offline runs and replay fit inline)."""
+        ``background``: fits are made, decided on and rebuilt in the fitting process, so a live loop
+        never waits for one (10-200 ms); a rebuilt filter is brought up to date on the samples that
+        came meanwhile a few per observe and then replaces the one in use (not reproducible to the
+        sample: the offline runs and replay fit inline)."""
         if model not in FITTED:
             raise ValueError(f"self-calibration knows models {sorted(FITTED)}, not {model!r}")
         self._build_fn, self.model, self.dim = build, model, dim
@@ -355,6 +365,7 @@ class SelfCalibrating(Predictor):
         self._params_excited = True            # the parameters in use came from such a fit (or the user)
         self.background = bool(background)
         self._job, self._since = None, []      # the background fit running, and the samples since it began
+        self._catching_up = None               # (decision, CatchingUp): a finished fit's filter catching up
         self._lag = 0.0
         self.inner = build(**self.start, **self.fixed)
         if self.background:
@@ -366,14 +377,24 @@ class SelfCalibrating(Predictor):
         return self.inner.last_sample_time
 
     def observe(self, sample_time, value, u=None, arrival: float | None = None) -> bool:
-        y = np.asarray(value, dtype=float).reshape(self.dim)
-        arrival = max(sample_time, self._now) if arrival is None else arrival
+        checked = self.inner._checked(sample_time, value, u)
+        if checked is None:                    # a non-finite value or time never reaches the samples a fit reads
+            self.inner._counts["nonfinite"] += 1
+            return False
+        return self._observe_checked(*checked, arrival)
+
+    def _observe_checked(self, sample_time: float, y: np.ndarray, u, arrival: float | None = None) -> bool:
+        """observe() of a sample that passed _checked() (predict/bank.py checks it once for all its
+        predictors)."""
+        arrival = max(sample_time, self._now) if arrival is None else float(arrival)
         self._poll()                           # a finished background fit first: this sample goes to its filter
-        u_kept = None if u is None else np.asarray(u, float).reshape(self.dim)
-        self._kept.append(float(sample_time), y, u_kept, float(arrival))
+        self._kept.append(sample_time, y, u, arrival)
         if self._job is not None:
-            self._since.append((float(sample_time), y.copy(), None if u_kept is None else u_kept.copy()))
-        ok = self.inner.observe(sample_time, self.sign * y, u)
+            self._since.append((sample_time, y.copy(), None if u is None else u.copy()))
+        elif self._catching_up is not None:
+            decision, catching_up = self._catching_up
+            catching_up.add(sample_time, decision["sign"] * y, None if u is None else u.copy())
+        ok = self.inner._observe_checked(sample_time, y if self.sign == 1.0 else self.sign * y, u)
         if ok:
             self._newest = y
         self._seen += 1
@@ -394,14 +415,21 @@ class SelfCalibrating(Predictor):
         self._now = max(self._now, t)
         if not self.refits_applied and len(self._kept) and not self.start:
             return self._newest.copy()
-        return self.sign * self.inner.predict(t, u)
+        estimate = self.inner.predict(t, u)
+        return estimate if self.sign == 1.0 else self.sign * estimate
 
     def reset(self) -> None:
         self._kept.clear()
         self._now = -math.inf
         self._seen, self._next_count, self._next_fit = 0, FIRST_FIT, None
         self._job, self._since = None, []      # a background fit still running is forgotten
+        self._catching_up = None
         self.inner.reset()
+
+    @property
+    def pending(self) -> bool:
+        """A background fit is running, or the filter it rebuilt is still catching up."""
+        return self._job is not None or self._catching_up is not None
 
     def in_use(self) -> dict:
         """The parameters its filter was built with: the model's defaults, under the start (or the
@@ -417,27 +445,35 @@ class SelfCalibrating(Predictor):
 
     # -- fitting ---------------------------------------------------------------
     def _refit(self) -> None:
-        """Fit the kept samples; inline, or (background) in the fitting process via the refit thread,
-        adopted when it is done."""
+        """Fit the kept samples; inline, or (background) in the fitting process, sent from the refit
+        thread, adopted when it is done (one at a time: the next waits until its filter caught up)."""
         if not self.background:
-            kept = self._kept.snapshot()
-            decision = self._decide(kept)
+            decision, inner = self._work(self._kept.snapshot())
             if decision is not None:
-                self._adopt(decision, self._rebuilt(decision, kept), ())
+                self._adopt(decision, inner)
             return
-        if self._job is None:
-            kept = self._kept.snapshot()
-            self._job = _refit_thread(self.model).submit(lambda: self._work(kept))
+        if self._job is None and self._catching_up is None:
+            self._job = _refit_thread(self.model).submit(_elsewhere, self._work, self._kept.snapshot())
             self._since = []
 
+    def __getstate__(self):
+        """What the fitting process needs to decide and rebuild (``_work``): not the filter in use,
+        the kept samples (sent as the argument) or the background bookkeeping."""
+        state = dict(self.__dict__)
+        for k in ("inner", "_kept", "_job", "_since", "_catching_up"):
+            state.pop(k, None)
+        return state
+
     def _work(self, kept: Samples):
-        """On the refit thread: the decision and, if it changes the model, the rebuilt filter (the loop
-        thread changes none of what this reads until it adopts the result)."""
+        """The decision and, if it changes the model, the rebuilt filter: inline, or a copy of this
+        predictor in the fitting process (the loop thread changes none of what it reads until it adopts
+        the result)."""
         decision = self._decide(kept)
         return decision, None if decision is None else self._rebuilt(decision, kept)
 
     def _poll(self) -> None:
-        """Adopt a finished background fit, with the samples that arrived while it ran."""
+        """Take a finished background fit: adopted at once when it keeps the filter, else its rebuilt
+        filter catches up on the samples that came meanwhile, a few per call, and then replaces it."""
         job = self._job
         if job is not None and job.done():
             self._job = None
@@ -446,15 +482,23 @@ class SelfCalibrating(Predictor):
             except Exception as e:             # a fit that failed is dropped: the loop goes on with the model in use
                 log.warning("selfcal: a %s fit failed and was dropped (%r)", self.model, e)
                 decision = None
-            if decision is not None:
-                self._adopt(decision, inner, self._since)
+            if self._since:                    # how late it landed (diagnostics)
+                self._lag = max(self._lag, self._since[-1][0] - self._since[0][0])
+            if decision is not None and inner is None:
+                self._adopt(decision, None)
+            elif decision is not None:
+                self._catching_up = decision, CatchingUp(
+                    inner, [(ts, decision["sign"] * yy, uu) for ts, yy, uu in self._since])
             self._since = []
+        if self._catching_up is not None and self._catching_up[1].step():
+            (decision, caught_up), self._catching_up = self._catching_up, None
+            self._adopt(decision, caught_up.predictor)
 
     def _decide(self, kept: Samples) -> dict | None:
         """What a fit of ``kept`` changes: None without a fit (too few samples); else the fit's flags and,
         under "params", the parameters to rebuild with (None: keep the ones in use). Reads, never writes."""
         t, y, a = kept.t, kept.y, kept.arrival
-        got = _fitted(self.model, kept, elsewhere=self.background)
+        got = _fitted(self.model, kept)
         if got is None:
             return None
         cost = got.pop("cost", None)
@@ -504,18 +548,16 @@ class SelfCalibrating(Predictor):
             inner.observe(ts, decision["sign"] * yy, uu)
         return inner
 
-    def _adopt(self, decision: dict, inner, since) -> None:
+    def _adopt(self, decision: dict, inner) -> None:
+        """A decision taken: ``inner`` (None: keep the filter in use) is up to date with every sample."""
         self.fits += 1
-        if since:                              # a background fit: how late it landed (diagnostics)
-            self._lag = max(self._lag, since[-1][0] - since[0][0])
         self._excited, self.contact_seen = decision["excited"], decision["contact_seen"]
         if inner is None:
             return
         self.sign, self.params = decision["sign"], decision["params"]
         self._params_excited = decision["excited"]
         self.refits_applied += 1
-        for ts, yy, uu in since:               # what arrived while a background fit ran
-            inner.observe(ts, self.sign * yy, uu)
+        inner._counts = self.inner._counts     # the counts are of the samples given to this predictor, not of replays
         self.inner = inner
 
     def _better(self, cost: float, independent: float, t, y, a) -> bool:
@@ -614,9 +656,5 @@ class SelfCalibrating(Predictor):
                 return True
         return False
 
-    # -- the bank's hot path (predict/bank.py checks a sample once for all its predictors) --------
     def _checked(self, sample_time, value, u):
         return self.inner._checked(sample_time, value, u)
-
-    def _observe_checked(self, t, y, u, arrival=None) -> bool:
-        return self.observe(t, y, u, arrival)

@@ -16,6 +16,7 @@ import collections
 
 import numpy as np
 
+from predict.base import CatchingUp
 from predict.defaults import MOTION as MOTION_MODEL_PARAMS
 from predict.selfcal import REPLAY_DYNAMICS
 
@@ -75,7 +76,7 @@ class CommandReplica:
     the Kalman filter, kf/ekf/hold as themselves. A self-calibrating slave
     announces each model its predictor adopts (``follow``): the replica then
     predicts with it, brought up to date on the samples it has taken in, as the
-    slave's rebuilt filter is. Fitting the samples itself it would not follow:
+    slave's rebuilt filter is (a few per tick: ``following`` until then). Fitting the samples itself it would not follow:
     it takes them in at estimated delays, so its fits land at other times and
     can decide otherwise (live, a slave adopted q 0.09 while its replica kept
     the start).
@@ -105,17 +106,21 @@ class CommandReplica:
         self._pending, self._i = [], 0    # (sample time, values) sent but not yet at the slave
         self.followed, self.followed_params = 0, {}     # the slave's announced model: its version, parameters
         self._predictor = self._build({})
+        self._following = None          # CatchingUp: the followed model's filter, until it has seen _taken
 
     def follow(self, version: int, params: dict) -> bool:
         """The slave announced the model its predictor uses now (``version`` counts its fits adopted);
         a new one is adopted: True. Repeats and older versions (reordered datagrams) are ignored."""
         if version <= self.followed or self._kind == "hold":
             return False
-        predictor = self._build(params)
-        for t, values in self._taken:
-            predictor.observe(t, values)
-        self._predictor, self.followed, self.followed_params = predictor, version, dict(params)
+        self._following = CatchingUp(self._build(params), self._taken)
+        self.followed, self.followed_params = version, dict(params)
         return True
+
+    @property
+    def following(self) -> bool:
+        """A followed model's filter is still catching up (the previous one predicts meanwhile)."""
+        return self._following is not None
 
     def diagnostics(self) -> dict:
         return {"followed": self.followed, "fitted": dict(self.followed_params)}
@@ -130,7 +135,11 @@ class CommandReplica:
         while i < len(pending) and pending[i][0] + self.delay <= now:
             if self._predictor.observe(*pending[i], arrival=now):     # taken in now, as the slave takes it
                 self._taken.append(pending[i])
+                if self._following is not None:
+                    self._following.add(*pending[i])
             i += 1
+        if self._following is not None and self._following.step():
+            self._predictor, self._following = self._following.predictor, None
         if i > 1024:                    # keep the list short
             del pending[:i]
             i = 0

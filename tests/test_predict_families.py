@@ -232,20 +232,25 @@ def _fed(p, s, upto=None):
 
 
 def test_a_background_fit_is_adopted_with_the_samples_that_came_meanwhile():
-    """calibrate='background' (the live processes): fits made in the fitting process, adopted at a later
-    sample; this process never runs one."""
+    """calibrate='background' (the live processes): fits made, decided on and rebuilt in the fitting
+    process, adopted at a later sample; this process never runs one nor decides on one."""
     import threading
     import time
     from predict import fit, selfcal
     s = motion_stream(2001, duration=6.0)
     inline = make("kf", model="motion", dim=3, calibrate=True)
     _fed(inline, s)
-    threads, orig = set(), fit.fit_dynamics
+    threads, orig, orig_decide = set(), fit.fit_dynamics, selfcal.SelfCalibrating._decide
 
     def spy(*a, **k):
         threads.add(threading.current_thread().name)
         return orig(*a, **k)
+
+    def decide_spy(*a, **k):
+        threads.add("decided: " + threading.current_thread().name)
+        return orig_decide(*a, **k)
     fit.fit_dynamics = spy
+    selfcal.SelfCalibrating._decide = decide_spy
     selfcal._FITS.clear()                   # inline made these very fits: the cache would answer
     try:
         bg = make("kf", model="motion", dim=3, calibrate="background")
@@ -253,7 +258,7 @@ def test_a_background_fit_is_adopted_with_the_samples_that_came_meanwhile():
 
         def settle():                    # wait for the running fit (a busy machine runs few), adopt it
             deadline = time.monotonic() + 60
-            while bg._job is not None and time.monotonic() < deadline:
+            while bg.pending and time.monotonic() < deadline:
                 time.sleep(0.01)
                 bg._poll()
         settle()
@@ -261,7 +266,8 @@ def test_a_background_fit_is_adopted_with_the_samples_that_came_meanwhile():
         settle()
     finally:
         fit.fit_dynamics = orig
-    assert bg.refits_applied >= 1 and bg._job is None
+        selfcal.SelfCalibrating._decide = orig_decide
+    assert bg.refits_applied >= 1 and not bg.pending
     assert not threads and not selfcal._FITTING.failed, threads      # made in the fitting process
     assert bg.inner.last_sample_time == s.t[order].max()                # nothing lost in the swap
     # a model as good as inline's at the stream's delays (its fits land at other samples: other numbers)
@@ -281,14 +287,14 @@ def test_the_fitting_process_fits_as_this_process_would():
     fp.start()
     try:
         for request in requests:
-            here, there = _fit_samples(*request), fp.fit(*request)
+            here, there = _fit_samples(*request), fp.call(_fit_samples, *request)
             assert here is not None and set(there) == set(here), request[0]
             for k, v in here.items():
                 np.testing.assert_allclose(np.asarray(there[k], float), np.asarray(v, float), rtol=1e-12,
                                            err_msg=f"{request[0]} {k}")
         with pytest.raises(TypeError):
-            fp.fit("contact", c.t, c.y, c.arrival, object())     # a TypeError there, as here
-        assert fp.fit(*requests[0]).keys() == _fit_samples(*requests[0]).keys()
+            fp.call(_fit_samples, "contact", c.t, c.y, c.arrival, object())     # a TypeError there, as here
+        assert fp.call(_fit_samples, *requests[0]).keys() == _fit_samples(*requests[0]).keys()
     finally:
         fp._child.stdin.close()
         fp._child.wait(30)
@@ -304,11 +310,11 @@ def test_a_failed_fitting_process_leaves_the_fits_to_this_one(monkeypatch, caplo
     fp._child.wait(30)
     monkeypatch.setattr(selfcal, "_FITTING", fp)
     m = motion_stream(2003, duration=4.0)
-    request = (m.t, m.y, m.arrival, None)
+    request = ("motion", m.t, m.y, m.arrival, None)
     with caplog.at_level("WARNING", logger="predict.selfcal"):
-        got = selfcal._fit_elsewhere("motion", *request)
-        assert selfcal._fit_elsewhere("motion", *request) == got
-    assert got == selfcal._fit_samples("motion", *request) and fp.failed
+        got = selfcal._elsewhere(selfcal._fit_samples, *request)
+        assert selfcal._elsewhere(selfcal._fit_samples, *request) == got
+    assert got == selfcal._fit_samples(*request) and fp.failed
     assert sum("fitting process failed" in r.message for r in caplog.records) == 1
 
 
@@ -331,7 +337,7 @@ def test_the_fitting_process_ends_with_its_parent_and_needs_no_main_guard(tmp_pa
         "for t, y, a in zip(s.t, s.y, s.arrival):\n"
         "    p.observe(t, y, arrival=a)\n"
         "for _ in range(2):                  # the fit running, then one of all the samples\n"
-        "    while p._job is not None:\n"
+        "    while p.pending:\n"
         "        p._poll()\n"
         "    p._refit()\n"
         "print(p.fits, _FITTING._child.pid, flush=True)\n"
@@ -477,3 +483,19 @@ def test_a_contact_start_stands_while_the_stream_agrees_with_it(contradiction):
         assert p.refits_applied >= 1 and p.sign == s.info["sign"], (p.params, p.sign)
         assert p.params["side"][s.info["axis"]] == s.info["side"]
         assert p.inner.model.lag == 0.0                 # the start's lead went with its scene
+
+
+def test_a_non_finite_sample_never_reaches_what_a_fit_reads():
+    """observe() of a NaN or inf value (or time) on a calibrating predictor: refused and counted as the
+    filters do, and the fits are those of the stream without it (kept, it made every fit's cost NaN)."""
+    s = motion_stream(2005, duration=4.0)
+    clean, dirty = (make("kf", model="motion", dim=3, calibrate=True) for _ in range(2))
+    _fed(clean, s)
+    for i, r in enumerate(np.argsort(s.arrival, kind="stable")):
+        if i % 97 == 5:
+            assert not dirty.observe(s.t[r] + 1e-4, np.array([np.nan, 0.0, np.inf]), arrival=s.arrival[r])
+            assert not dirty.observe(math.inf, s.y[r], arrival=s.arrival[r])
+        dirty.observe(s.t[r], s.y[r], arrival=s.arrival[r])
+    assert dirty.diagnostics()["nonfinite"] == 2 * len(range(5, s.t.size, 97))
+    assert clean.fits == dirty.fits > 0 and clean.params == dirty.params
+    assert np.all(np.isfinite(dirty.predict(s.t.max() + 0.1)))

@@ -379,3 +379,31 @@ def test_a_filter_pickles_and_goes_on_identically():
     for p in (a, b):
         p.observe(0.1001, np.array([-0.5, 0.0, 0.0]), u)
     assert np.array_equal(a.predict(0.2, u), b.predict(0.2, u))
+
+
+@pytest.mark.parametrize("kind", ["pf", "kf"])
+def test_a_filter_catching_up_ends_where_one_fed_everything_at_once_is(kind):
+    """predict.base.CatchingUp: a rebuilt filter observes a queue a few samples per step, samples that
+    arrive meanwhile added, and then holds exactly the state of one that observed them all in a row;
+    each step observes two at least, so it is caught up in fewer steps than it was given samples."""
+    from predict.base import CatchingUp
+    rng = np.random.default_rng(5)
+    t = np.arange(400) * 0.02
+    y = np.column_stack([np.sin(t), np.cos(0.7 * t)]) + rng.normal(0, 1e-3, (t.size, 2))
+    at_once = predict.make(kind, "motion", dim=2, seed=3)
+    for ts, yy in zip(t, y):
+        at_once.observe(ts, yy)
+    rebuilt = CatchingUp(predict.make(kind, "motion", dim=2, seed=3), zip(t[:300], y[:300]))
+    steps, arrivals = 0, iter(zip(t[300:], y[300:]))
+    while not rebuilt.step():
+        steps += 1
+        nxt = next(arrivals, None)      # a new sample each step, as a loop's tick brings
+        if nxt is not None:
+            rebuilt.add(*nxt)
+    for nxt in arrivals:
+        rebuilt.add(*nxt)
+    while not rebuilt.step():
+        steps += 1
+    assert steps < 400
+    assert rebuilt.predictor.last_sample_time == at_once.last_sample_time
+    np.testing.assert_array_equal(rebuilt.predictor.predict(t[-1] + 0.1), at_once.predict(t[-1] + 0.1))

@@ -61,7 +61,7 @@ def test_replica_rebuilds_the_slave_command_exactly_when_the_delay_is_known(pred
     self-calibrating slave announces each model it adopts; the replica, following it once the
     announcement has come back, gives its command again, exactly."""
     from master.operator import min_jerk
-    from predict.selfcal import dynamics_from_vector
+    from predict.selfcal import REPLAY_DYNAMICS, dynamics_from_vector
     delay, back = 0.0635, 0.0715   # between ticks: no rounding ties on who sees a sample first
     slave, replica = _slave_and_replica(delay, predictor=predictor, calibrate=calibrate)
     rng = np.random.default_rng(3)
@@ -69,6 +69,7 @@ def test_replica_rebuilds_the_slave_command_exactly_when_the_delay_is_known(pred
     goal = home + np.array([0.04, 0.03, 0.0, 0.2])
     pending, announced = [], []
     worst, n, first_in, adopted_until, adoptions = 0.0, 0, float("inf"), -1.0, 0
+    catching_up = 0
     for k in range(4000):
         now = k * 1e-3
         if k % 20 == 0:
@@ -91,6 +92,11 @@ def test_replica_rebuilds_the_slave_command_exactly_when_the_delay_is_known(pred
         while announced and announced[0][0] <= now:
             replica.follow(*dynamics_from_vector(announced.pop(0)[1]))
         cmd = replica.command(now)
+        if replica.following:          # catching up, two samples a tick at least: fewer ticks than samples
+            catching_up += 1
+            assert catching_up <= REPLAY_DYNAMICS
+            continue
+        catching_up = 0
         if slave.bank.last_sample_time is None:      # the slave holds its tip; the replica has nothing
             assert cmd is None
             continue
