@@ -170,7 +170,8 @@ def test_demo_on_several_seeds_tabulates_each_and_their_mean(tmp_path):
     mean = sum(hold_ratios(r["master"])["pf_contact"] for r in runs) / 2
     md = (out / "demos.md").read_text()
     assert f"| **mean** | **{mean:.3g}** |" in md and md.count("\n| 7 |") == md.count("\n| 8 |") == 1
-    for what, key in (("overruns", lambda lp: lp["overruns"]), ("p99", lambda lp: lp["period_error_us"]["p99"])):
+    for what, key in (("overruns", lambda lp: lp["overruns"]), ("p99", lambda lp: lp["period_error_us"]["p99"]),
+                      ("work", lambda lp: lp["work_us"]["p99"])):
         mid = [f"{np.median([key(r[side]['loop']) for r in runs]):.0f}" for side in ("master", "slave")]
         assert f"median {mid[0]} / {mid[1]} |" in md, (what, mid)
 

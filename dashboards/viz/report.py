@@ -39,20 +39,21 @@ def hold_ratios(summary: dict) -> dict:
 
 def seeds_markdown(results: list) -> str:
     """Demos on several seeds: each force and motion predictor against hold-last per seed, their mean,
-    and what the loops did (overruns and period error p99, with their medians; the slave's periods
-    caught up after late ticks)."""
+    and what the loops did (overruns, period error p99 and tick work p99, with their medians; the
+    slave's periods caught up after late ticks)."""
     force = [hold_ratios(r["master"]) for r in results]
     motion = [hold_ratios(r["slave"]) for r in results]
     fnames = [n for n in force[0] if n != "hold"]
     mnames = [n for n in motion[0] if n != "hold"]
     head = ("| seed | " + " | ".join(f"{n} (force)" for n in fnames) + " | "
             + " | ".join(f"{n} (motion)" for n in mnames)
-            + " | overruns master / slave | period error p99 master / slave (µs) | slave late periods |")
-    lines = ["Full-delay RMSE / hold-last's, per seed.", "", head, "|---" * (len(fnames) + len(mnames) + 4) + "|"]
+            + " | overruns master / slave | period error p99 master / slave (µs) "
+            + "| tick work p99 master / slave (µs) | slave late periods |")
+    lines = ["Full-delay RMSE / hold-last's, per seed.", "", head, "|---" * (len(fnames) + len(mnames) + 5) + "|"]
 
     def loop(r, side, what):
         lp = r[side].get("loop", {})
-        return lp.get("overruns") if what == "overruns" else lp.get("period_error_us", {}).get("p99")
+        return lp.get("overruns") if what == "overruns" else (lp.get(what) or {}).get("p99")
 
     def slash(values):                    # counts and µs, whole
         return " / ".join("–" if v is None else f"{v:.0f}" for v in values)
@@ -60,7 +61,8 @@ def seeds_markdown(results: list) -> str:
         lines.append(f"| {r['seed']} | " + " | ".join(_fmt(f.get(n)) for n in fnames) + " | "
                      + " | ".join(_fmt(m.get(n)) for n in mnames)
                      + f" | {slash(loop(r, s, 'overruns') for s in ('master', 'slave'))} "
-                     f"| {slash(loop(r, s, 'p99') for s in ('master', 'slave'))} "
+                     f"| {slash(loop(r, s, 'period_error_us') for s in ('master', 'slave'))} "
+                     f"| {slash(loop(r, s, 'work_us') for s in ('master', 'slave'))} "
                      f"| {r['slave'].get('late_periods', '–')} |")
 
     def mean(rows, n):
@@ -73,7 +75,8 @@ def seeds_markdown(results: list) -> str:
     lines.append("| **mean** | " + " | ".join(f"**{_fmt(mean(force, n))}**" for n in fnames) + " | "
                  + " | ".join(_fmt(mean(motion, n)) for n in mnames)
                  + f" | median {slash(median(s, 'overruns') for s in ('master', 'slave'))} "
-                 f"| median {slash(median(s, 'p99') for s in ('master', 'slave'))} | |")
+                 f"| median {slash(median(s, 'period_error_us') for s in ('master', 'slave'))} "
+                 f"| median {slash(median(s, 'work_us') for s in ('master', 'slave'))} | |")
     return "\n".join(lines)
 
 
@@ -109,11 +112,13 @@ def run_markdown(result: dict) -> str:
                      f"| {_fmt(d.get('mean'))} / {_fmt(d.get('p99'))} / {_fmt(d.get('max'))} |")
     loops = [(n, x.get("loop")) for n, x in (("master", m), ("slave", s)) if x.get("loop")]
     if loops:
-        lines += ["", "| loop | rate (Hz) | period error p50 / p99 / max (µs) | overruns |", "|---|---|---|---|"]
+        lines += ["", "| loop | rate (Hz) | period error p50 / p99 / max (µs) | tick work p50 / p99 / max (µs) "
+                      "| overruns |", "|---|---|---|---|---|"]
         for name, lp in loops:
-            pe = lp.get("period_error_us", {})
+            pe, w = lp.get("period_error_us", {}), lp.get("work_us") or {}
             lines.append(f"| {name} | {lp.get('rate_hz')} | {_fmt(pe.get('p50'))} / {_fmt(pe.get('p99'))} "
-                         f"/ {_fmt(pe.get('max'))} | {lp.get('overruns')} |")
+                         f"/ {_fmt(pe.get('max'))} | {_fmt(w.get('p50'))} / {_fmt(w.get('p99'))} / {_fmt(w.get('max'))} "
+                         f"| {lp.get('overruns')} |")
     contact = s.get("contact")
     if contact:
         lines += ["", f"Contact: {contact.get('ticks')} ms in contact, peak force "

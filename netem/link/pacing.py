@@ -49,12 +49,15 @@ def periods_since(last: float | None, now: float, dt: float) -> int:
 
 
 class LoopStats:
-    """Period error (lateness of each tick against its deadline) in a bounded ring."""
+    """Period error (lateness of each tick against its deadline) and each tick's work (what the side
+    did between waking and waiting again: what a loop overruns by) in bounded rings."""
 
     def __init__(self, rate_hz: float, keep: int = 1 << 20):
         self.rate_hz = rate_hz
         self.err_us = np.zeros(keep, dtype=np.float32)
+        self.work_us = np.zeros(keep, dtype=np.float32)
         self.n = 0
+        self.n_work = 0
         self.overruns = 0
         self.ticks = 0
 
@@ -63,15 +66,21 @@ class LoopStats:
         self.n += 1
         self.ticks += 1
 
+    def add_work(self, work_us: float) -> None:
+        self.work_us[self.n_work % len(self.work_us)] = work_us
+        self.n_work += 1
+
     def summary(self) -> dict:
-        e = self.err_us[: min(self.n, len(self.err_us))]
-        if e.size == 0:
-            pct = {"p50": None, "p99": None, "max": None}
-        else:
-            pct = {"p50": float(np.percentile(e, 50)), "p99": float(np.percentile(e, 99)),
-                   "max": float(e.max())}
-        return {"rate_hz": self.rate_hz, "ticks": self.ticks, "period_error_us": pct,
+        return {"rate_hz": self.rate_hz, "ticks": self.ticks,
+                "period_error_us": _percentiles(self.err_us[: min(self.n, len(self.err_us))]),
+                "work_us": _percentiles(self.work_us[: min(self.n_work, len(self.work_us))]),
                 "overruns": self.overruns}
+
+
+def _percentiles(e: np.ndarray) -> dict:
+    if e.size == 0:
+        return {"p50": None, "p99": None, "max": None}
+    return {"p50": float(np.percentile(e, 50)), "p99": float(np.percentile(e, 99)), "max": float(e.max())}
 
 
 class Pacer:

@@ -270,7 +270,8 @@ def run_loop(*, clock, pacer, stop, link, stream, tel, end_ns: int | None, on_sa
     ``on_sample(t_s, now, msg)``, step the side with ``on_tick(now_ns, now)``,
     which sends and publishes and returns whether the tick is recorded (the slave
     records nothing before its first master); a recorded tick publishes the loop's
-    timing, and every 20th the slow ``diagnostics(now)``.
+    timing, and every 20th the slow ``diagnostics(now)``. The pacer's stats get each
+    recorded tick's work time too.
     """
     while not stop.stop and (end_ns is None or clock() < end_ns):
         tick_ns = pacer.wait()
@@ -282,6 +283,7 @@ def run_loop(*, clock, pacer, stop, link, stream, tel, end_ns: int | None, on_sa
             tel.put("loop/period_error_us", now, (now_ns - tick_ns) / 1e3)
             if pacer.k % 20 == 0:
                 diagnostics(now)
+            pacer.stats.add_work((clock() - now_ns) / 1e3)
 
 
 def run_loop_summary(pacer, stop) -> dict:
