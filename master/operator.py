@@ -26,6 +26,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy.linalg import expm      # here, not at the first discretisation: importing it takes 0.7 s, which
+                                   # the live loop's first tick spent
 
 from master.scenario import TRACE_HEADER, HandSpec, Scenario, TremorSpec, Waypoint, read_trace_csv
 
@@ -262,8 +264,6 @@ class HandImpedance:
         self.t: float | None = None
 
     def _discretise(self, dt: float) -> None:
-        from scipy.linalg import expm
-
         m, k, b = self.mass, self.stiffness, self.damping
         # augmented [[A, B], [0, 0]] gives Ad and Bd in one exponential
         M = np.zeros((3, 3))
