@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import collections
 import math
-import time
 
 import numpy as np
 
@@ -123,8 +122,9 @@ class HoldLast(Predictor):
         return self._y.copy()
 
 
-#: the loop time a replacement filter may take per call to catch up (CatchingUp.step)
-CATCH_UP_S = 60e-6
+#: the samples a replacement filter observes per call to catch up (CatchingUp.step): a count, not a
+#: time budget, so that a run in simulated time is the same on any machine; 4 PF steps are ~0.1-0.16 ms
+CATCH_UP_SAMPLES = 4
 
 
 class CatchingUp:
@@ -141,11 +141,9 @@ class CatchingUp:
         self._queue.append((sample_time, value, u))
 
     def step(self) -> bool:
-        """Observe queued samples for up to CATCH_UP_S (at least two, so it gains on new arrivals);
+        """Observe up to CATCH_UP_SAMPLES queued samples (more than one: it gains on new arrivals);
         True once it has seen them all."""
         queue, observe = self._queue, self.predictor.observe
-        start, n = time.perf_counter(), 0
-        while queue and (n < 2 or time.perf_counter() - start < CATCH_UP_S):
+        for _ in range(min(CATCH_UP_SAMPLES, len(queue))):
             observe(*queue.popleft())
-            n += 1
         return not queue

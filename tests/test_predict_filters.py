@@ -384,9 +384,9 @@ def test_a_filter_pickles_and_goes_on_identically():
 @pytest.mark.parametrize("kind", ["pf", "kf"])
 def test_a_filter_catching_up_ends_where_one_fed_everything_at_once_is(kind):
     """predict.base.CatchingUp: a rebuilt filter observes a queue a few samples per step, samples that
-    arrive meanwhile added, and then holds exactly the state of one that observed them all in a row;
-    each step observes two at least, so it is caught up in fewer steps than it was given samples."""
-    from predict.base import CatchingUp
+    arrive meanwhile added, and then holds exactly the state of one that observed them all in a row,
+    in as many steps as CATCH_UP_SAMPLES a step (less the one each step brings) take."""
+    from predict.base import CATCH_UP_SAMPLES, CatchingUp
     rng = np.random.default_rng(5)
     t = np.arange(400) * 0.02
     y = np.column_stack([np.sin(t), np.cos(0.7 * t)]) + rng.normal(0, 1e-3, (t.size, 2))
@@ -404,6 +404,9 @@ def test_a_filter_catching_up_ends_where_one_fed_everything_at_once_is(kind):
         rebuilt.add(*nxt)
     while not rebuilt.step():
         steps += 1
-    assert steps < 400
+    backlog, net = 300, CATCH_UP_SAMPLES - 1          # each of the first 100 steps brings one
+    expected = math.ceil(backlog / net) if backlog <= 100 * net else \
+        100 + math.ceil((backlog + 100 - 100 * CATCH_UP_SAMPLES) / CATCH_UP_SAMPLES)
+    assert steps + 1 == expected, (steps, expected)
     assert rebuilt.predictor.last_sample_time == at_once.last_sample_time
     np.testing.assert_array_equal(rebuilt.predictor.predict(t[-1] + 0.1), at_once.predict(t[-1] + 0.1))
