@@ -60,6 +60,13 @@ FORCE_GROUPS = {"all": slice(0, 3), "x": slice(0, 1)}
 #: Model parameters of the master's force predictors (calibrated: predict/defaults.py).
 DEFAULT_MODEL_PARAMS = {"force": defaults.FORCE, "contact": defaults.CONTACT}
 
+#: Force samples taken in per tick at most; more wait for the next ticks, in order. Each costs the bank
+#: ~0.1-0.25 ms (six predictors and the evaluator), and the proxy's jitter releases several in one tick:
+#: a 1 kHz loop's work then passed its period (lee2010 live: work p99 1.1-1.4 ms, 10-35 overruns in
+#: 5,000 ticks). Offline, 1.3 % of ticks brought three or more (seed 200); a deferred sample is a
+#: millisecond or two later into the predictors than it came.
+TAKE_IN_PER_TICK = 2
+
 
 class PositionHistory:
     """The master's own recent positions, to know u at a (past) force sample time.
@@ -504,6 +511,9 @@ class MasterCore:
         self.forward_delay = ForwardDelay()
         self.history = PositionHistory()          # pf_contact's input u over time
         self._before_first_tick: collections.deque = collections.deque()    # force samples that came before it
+        self._deferred: collections.deque = collections.deque()    # force samples past this tick's TAKE_IN_PER_TICK
+        self._taken_this_tick = 0           # force samples taken in since the last tick ended
+        self.deferred = 0                   # force samples taken in at a later tick than they came
         self._truths = 0                    # truths seen (every one_step_every-th is one-step scored)
         self.next_motion = t0
         self.motion_seq = 0
@@ -547,6 +557,14 @@ class MasterCore:
         if max(map(abs, values.tolist())) > self.cfg.plausible_force:
             self.rejected_out_of_range += 1
             return False
+        if self._deferred or self._taken_this_tick >= TAKE_IN_PER_TICK:
+            self._deferred.append((sample_time, arrival, values, truth))
+            self.deferred += 1
+            return True
+        return self._take_in(sample_time, arrival, values, truth)
+
+    def _take_in(self, sample_time: float, arrival: float, values: np.ndarray, truth) -> bool:
+        """A checked force sample into the predictors and the evaluator."""
         u = self.history.at(sample_time)
         if u is None:         # before our first tick there is no u for it: the contact PF takes it in at that
             self._before_first_tick.append((sample_time, arrival, values, truth))     # tick, not with a made-up one
@@ -561,6 +579,7 @@ class MasterCore:
             if self.loop is not None:
                 self.loop.on_truth(sample_time, truth)
         self._track_delay(arrival - sample_time)
+        self._taken_this_tick += 1
         accepted = self.bank.observe(sample_time, values, u=u, arrival=arrival)
         if accepted:
             self.last_arrival = arrival if self.last_arrival is None else max(self.last_arrival, arrival)
@@ -597,6 +616,7 @@ class MasterCore:
         self.bank.reset()
         self.replica.reset()
         self.forward_delay.reset()
+        self._deferred.clear()
         self.last_arrival = None
 
     # -- the tick -----------------------------------------------------------
@@ -606,6 +626,8 @@ class MasterCore:
         Returns ``(motion, rendered_force)`` where ``motion`` is ``None`` or a
         ``(sent_pose, true_pose)`` pair due for sending this tick.
         """
+        while self._deferred and self._taken_this_tick < TAKE_IN_PER_TICK:    # with those taken since the last
+            self._take_in(*self._deferred.popleft())                         # tick: K per loop iteration
         t_run = now - self.t0
         if self.closed_loop:          # the force the device applied since the last tick has moved the hand
             intended, tremor = self.operator.intent(t_run)
@@ -634,7 +656,7 @@ class MasterCore:
         self.contact_u = self._contact_input(now)
         self.history.append(now, self.contact_u)
         while self._before_first_tick:
-            self.on_force(*self._before_first_tick.popleft())
+            self._take_in(*self._before_first_tick.popleft())
 
         force = np.zeros(3)
         if self.bank.last_sample_time is not None:
@@ -650,6 +672,7 @@ class MasterCore:
         self.max_rendered = max(self.max_rendered, mag)
         if self.last_arrival is not None and now - self.last_arrival > self.cfg.stale_after + self.cfg.fade_time:
             self.stale_rendered_max = max(self.stale_rendered_max, mag)
+        self._taken_this_tick = 0
         return motion, self.rendered
 
     def _contact_input(self, now: float) -> np.ndarray:
@@ -702,6 +725,7 @@ class MasterCore:
             "predictors": self.evaluator.scores(),
             "safety": {"force_fades": self.fades, "rejected_values": self.rejected_values,
                        "rejected_out_of_range": self.rejected_out_of_range,
+                       "deferred_samples": self.deferred, "take_in_per_tick": TAKE_IN_PER_TICK,
                        "stale_after_s": self.cfg.stale_after, "fade_time_s": self.cfg.fade_time,
                        "fade_latency_s": _stats(self.fade_latency), "fade_recoveries": self.fade_recoveries,
                        "stale_rendered_max_n": self.stale_rendered_max,

@@ -87,3 +87,38 @@ def test_a_force_sample_before_the_first_tick_waits_for_its_u():
     assert np.allclose(seen[0][1], core.contact_u) and abs(core.contact_u[0]) > 0.1   # the arm's x, not 0
     core.on_force(0.0, 0.001, [0.0, 0.0, 0.0], truth=[0.0, 0.0, 0.0])
     assert [t for t, _ in seen] == [-0.01, 0.0]                  # from then on, at once
+
+
+def test_a_burst_of_force_samples_is_taken_in_a_few_per_tick_in_order_and_none_is_lost():
+    """The proxy's jitter releases several force samples in one tick, each ~0.1-0.25 ms through the
+    bank: past TAKE_IN_PER_TICK a tick leaves the rest, in arrival order, to the next ticks, and samples
+    arriving meanwhile queue behind them (in order: the filters would drop an older one). Counted."""
+    from master.core import TAKE_IN_PER_TICK as K
+    sc = load_scenario("lee2010")
+    core = MasterCore(sc, MasterConfig.from_scenario(sc, predictor="pf_contact", particles=50))
+    seen = []
+    observe = core.bank.observe
+    core.bank.observe = lambda t, v, u=None, arrival=None: seen.append(t) or observe(t, v, u=u, arrival=arrival)
+    core.start(0.0)
+    core.tick(0.0)
+    burst = [0.001 * i for i in range(1, 4 * K + 2)]          # 4K + 1 samples before one tick
+    for t in burst:
+        assert core.on_force(t - 0.06, t, [0.1, 0.0, 0.0], truth=[0.1, 0.0, 0.0])
+    assert seen == [t - 0.06 for t in burst[:K]]
+    core.tick(0.001)
+    assert len(seen) == K                                      # K per loop iteration, the tick's drain included
+    per_tick, now, t_new = [], 0.002, burst[-1]
+    while core._deferred:
+        before = len(seen)
+        t_new += 0.001                                         # one more arrives before each tick
+        core.on_force(t_new - 0.06, now, [0.1, 0.0, 0.0], truth=[0.1, 0.0, 0.0])
+        core.tick(now)
+        per_tick.append(len(seen) - before)
+        now += 0.001
+        assert len(per_tick) < len(burst)                      # each tick gains K - 1 on the arrivals
+    assert per_tick[-1] <= K and set(per_tick[:-1]) == {K}
+    expected = [t - 0.06 for t in burst] + [round(burst[-1] + 0.001 * i, 9) - 0.06 for i in range(1, len(per_tick) + 1)]
+    assert np.allclose(seen, expected) and seen == sorted(seen)
+    core.on_force(t_new + 0.001 - 0.06, now, [0.1, 0.0, 0.0], truth=[0.1, 0.0, 0.0])
+    assert len(seen) == len(expected) + 1                      # the backlog gone: at once again
+    assert core.summary()["safety"]["deferred_samples"] == core.deferred == len(burst) - K + len(per_tick)
