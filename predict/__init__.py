@@ -23,8 +23,8 @@ def make(kind: str, model="motion", particles=200, seed=0, dim=1, calibrate: boo
 
     ``calibrate=True`` wraps it in predict.selfcal.SelfCalibrating: the model's parameters are then
     learned from the stream as it arrives (those given here stay fixed; ``start`` ones are the first
-    guess a fit replaces); ``calibrate="background"`` has the fits made in a child process and adopted
-    when done (live loops)."""
+    guess a fit replaces); ``calibrate="background"`` has each refit (fit, decision, rebuilt filter)
+    made in a child process and adopted when done (live loops)."""
     if calibrate not in (False, True, "background"):
         raise ValueError(f"calibrate must be False, True or 'background', got {calibrate!r}")
     if calibrate and kind not in ("hold", "rls"):

@@ -377,7 +377,7 @@ class SelfCalibrating(Predictor):
         return self.inner.last_sample_time
 
     def observe(self, sample_time, value, u=None, arrival: float | None = None) -> bool:
-        checked = self.inner._checked(sample_time, value, u)
+        checked = self._checked(sample_time, value, u)
         if checked is None:                    # a non-finite value or time never reaches the samples a fit reads
             self.inner._counts["nonfinite"] += 1
             return False
