@@ -242,8 +242,9 @@ def test_live_replica_follows_the_motion_models_a_calibrating_slave_announces(tm
     assert master["replica"]["followed"] >= 1
     if master["replica"]["followed"] == slave["pf"]["refits_applied"]:     # the last one: the very model
         fitted = {**{"q": 1e-6, "tau_v": 3.0}, **slave["pf"]["fitted"]}
-        for k in ("q", "tau_v", "sigma"):
-            assert master["replica"]["fitted"][k] == pytest.approx(fitted[k], rel=1e-12), k
+        for k in ("q", "tau_v", "sigma"):              # tau_v None: a fit may choose constant velocity
+            got, want = master["replica"]["fitted"][k], fitted[k]
+            assert got == want if want is None else got == pytest.approx(want, rel=1e-12), (k, got, want)
 
 
 @pytest.mark.slow
