@@ -164,7 +164,7 @@ class _Stream:
 
 
 #: what a fit's dict says about the fit itself, not a parameter of the model: no parameter file holds them
-SELECTION_KEYS = ("cost", "contact", "excited", "independent", "axis", "stiffness", "peak", "noise")
+SELECTION_KEYS = ("cost", "contact", "excited", "independent", "axis", "stiffness", "peak", "noise", "in_contact")
 
 
 def fit_dynamics(t, y, arrival, axes=None) -> dict:
@@ -275,14 +275,15 @@ def fit_contact(y, u, sigma: float | None = None) -> dict:
     ``sign`` is +1 when the force is the one on the tip (it opposes penetration: force falls as u
     moves into the contact, df/du < 0) and -1 for a force by the tip; an axis is a contact axis when
     its force is well above noise and follows u; the stiffness is |df/du| there. The main axis, its
-    stiffness and peak force and the sensor's noise come too (SELECTION_KEYS): a start that describes a
-    scene is checked against them (predict/selfcal.py).
+    stiffness, peak force and number of in-contact samples and the sensor's noise come too
+    (SELECTION_KEYS): a start that describes a scene is checked against them, and the next fit is
+    called for early when new samples contradict them (predict/selfcal.py).
     """
     y, u = np.asarray(y, float), np.asarray(u, float)
     y, u = y.reshape(len(y), -1), u.reshape(len(u), -1)
     if sigma is None:
         sigma = diff_noise_sd(np.abs(np.diff(y, axis=0)), pooled=True) or 1e-3
-    side, slopes, caps, explained, misfits, peaks = [], [], [], [], [], []
+    side, slopes, caps, explained, misfits, peaks, counts = [], [], [], [], [], [], []
     for a in range(y.shape[1]):
         on = np.abs(y[:, a]) > CONTACT_SDS * sigma
         if on.sum() < 20 or np.ptp(u[on, a]) <= 0:
@@ -317,6 +318,7 @@ def fit_contact(y, u, sigma: float | None = None) -> dict:
         misfits.append(_effective_misfit(resid, np.flatnonzero(on)))
         caps.append(force_cap(y[on, a], u[on, a], sigma))
         peaks.append(float(np.max(np.abs(y[on, a]))))
+        counts.append(int(on.sum()))
     if not slopes:                                       # free space so far: nothing known of any wall
         return {"sign": 1.0, "sigma": sigma, "contact": False}
     main = int(np.argmax(explained))                    # the axis whose hinge explains the most force
@@ -331,6 +333,7 @@ def fit_contact(y, u, sigma: float | None = None) -> dict:
     # hinge of u (an arm that lags its command, impact ringing), whichever is larger
     return {"sign": -1.0 if k_main > 0 else 1.0, "side": tuple(side), "sigma": max(sigma, misfits[main]),
             "contact": True, "axis": hinges[main], "stiffness": stiff, "peak": peaks[main], "noise": sigma,
+            "in_contact": counts[main],
             "k_min": stiff / STIFFNESS_SPREAD, "k_max": stiff * STIFFNESS_SPREAD, "f_max": caps[main],
             "eps": KNEE_WIDTH * knee, "q_c": WALK_C * knee ** 2, "q_b": WALK_B * sigma ** 2}
 

@@ -335,6 +335,25 @@ class _Kept:
                        self.arrival[order])
 
 
+class _ContactWatch:
+    """Whether the force samples since a contact fit call for the next fit early (refit_s / 8 after
+    the last, not refit_s): one passes the cap in use by 3 noise sds (the fit had seen shallower
+    presses only: it capped the force at CAP_HEADROOM x their peak), or as many samples in contact came
+    again as the fit had (a first contact's fit reads the few hundred samples of one press). Contact
+    families, seeds 1000-1014: a stiff wall's first fit capped at 7 N while the press went to 15 N, and
+    the PF was 0.47 x hold-last, 5.8 N off for a second."""
+
+    def __init__(self, noise: float, in_contact: int, cap: float):
+        self.level, self.cap = fit.CONTACT_SDS * noise, cap + 3 * noise
+        self.left = in_contact
+
+    def contradicted(self, y: np.ndarray) -> bool:
+        force = float(np.max(np.abs(y)))
+        if force > self.level:
+            self.left -= 1
+        return force > self.cap or self.left <= 0
+
+
 class SelfCalibrating(Predictor):
     def __init__(self, build, model: str, dim: int, fixed: dict | None = None, *, start: dict | None = None,
                  refit_s: float = 2.0, keep: int = 5000, relative_change: float = 0.2, background: bool = False):
@@ -362,6 +381,8 @@ class SelfCalibrating(Predictor):
         self._now = -math.inf                  # the latest time predicted at: an arrival time's proxy
         self._seen, self._next_count, self._next_fit = 0, FIRST_FIT, None
         self._excited = True                   # the last fit saw movement beyond the noise
+        self._watch = None                     # contact: _ContactWatch of the last fit that saw a contact
+        self._refitted_at = -math.inf          # the sample time of the last refit
         self._params_excited = True            # the parameters in use came from such a fit (or the user)
         self.background = bool(background)
         self._job, self._since = None, []      # the background fit running, and the samples since it began
@@ -398,9 +419,12 @@ class SelfCalibrating(Predictor):
         if ok:
             self._newest = y
         self._seen += 1
+        if self._watch is not None and self._watch.contradicted(y):
+            self._next_fit = min(self._next_fit, self._refitted_at + self.refit_s / 8)
         # refit early and often at first (after 25, 50, 100, ... samples), then every refit_s
         if self._seen >= self._next_count or (self._next_fit is not None and sample_time >= self._next_fit):
             self._next_count = 2 * self._seen
+            self._refitted_at = sample_time
             self._refit()
             # until a fit took or the start parameters held against one (contact: until it has seen a
             # contact), or while the stream has not moved beyond its noise, look again soon
@@ -422,6 +446,7 @@ class SelfCalibrating(Predictor):
         self._kept.clear()
         self._now = -math.inf
         self._seen, self._next_count, self._next_fit = 0, FIRST_FIT, None
+        self._watch, self._refitted_at = None, -math.inf
         self._job, self._since = None, []      # a background fit still running is forgotten
         self._catching_up = None
         self.inner.reset()
@@ -505,7 +530,8 @@ class SelfCalibrating(Predictor):
         got.pop("prediction_rmse", None)
         independent = got.pop("independent", math.inf)
         excited = got.pop("excited", True)
-        keep = {"excited": excited, "contact_seen": self.contact_seen, "params": None}
+        keep = {"excited": excited, "contact_seen": self.contact_seen, "params": None,
+                "contact_fit": {k: got[k] for k in ("noise", "in_contact")} if got.get("contact") else None}
         holding = not self.start and not self.refits_applied        # hold-last until now: any fit is better
         if not excited and not holding and self._params_excited:
             return keep                        # a fit at rest never replaces a moving one or the start: the
@@ -552,13 +578,15 @@ class SelfCalibrating(Predictor):
         """A decision taken: ``inner`` (None: keep the filter in use) is up to date with every sample."""
         self.fits += 1
         self._excited, self.contact_seen = decision["excited"], decision["contact_seen"]
-        if inner is None:
-            return
-        self.sign, self.params = decision["sign"], decision["params"]
-        self._params_excited = decision["excited"]
-        self.refits_applied += 1
-        inner._counts = self.inner._counts     # the counts are of the samples given to this predictor, not of replays
-        self.inner = inner
+        if inner is not None:
+            self.sign, self.params = decision["sign"], decision["params"]
+            self._params_excited = decision["excited"]
+            self.refits_applied += 1
+            inner._counts = self.inner._counts     # the counts are of the samples given to this predictor, not of replays
+            self.inner = inner
+        seen = decision.get("contact_fit")
+        if seen is not None:
+            self._watch = _ContactWatch(seen["noise"], seen["in_contact"], self.in_use()["f_max"])
 
     def _better(self, cost: float, independent: float, t, y, a) -> bool:
         """Whether fitted dynamics predict the recent samples clearly (5 %) better, at their own delays,

@@ -89,7 +89,8 @@ def test_contact_in_either_sign_convention_beats_hold_last():
             signs.append(p.contact_seen and p.sign == sign)
     print("contact PF / hold:", np.round(ratios, 2))
     assert all(signs), signs                            # contact seen, the sign convention detected
-    # measured on these seeds: median 0.10, max 0.13 (tuning seeds 1000-1014: median 0.112, max 0.35)
+    # measured on these seeds: median 0.10, max 0.13 (tuning seeds 1000-1014: median 0.08, max 0.15;
+    # seeds 8000-8029, looked at once: median 0.09, max 0.19)
     assert max(ratios) <= 0.35, ratios
 
 
@@ -499,3 +500,31 @@ def test_a_non_finite_sample_never_reaches_what_a_fit_reads():
     assert dirty.diagnostics()["nonfinite"] == 2 * len(range(5, s.t.size, 97))
     assert clean.fits == dirty.fits > 0 and clean.params == dirty.params
     assert np.all(np.isfinite(dirty.predict(s.t.max() + 0.1)))
+
+
+def test_a_press_past_the_fitted_cap_calls_for_the_next_fit_at_once():
+    """A wall first touched lightly (2 N) gets a cap of CAP_HEADROOM x 2 N from its first fit; when a
+    later press goes past it (to 12 N), the next fit comes refit_s / 8 after the last, not refit_s, and
+    lifts the cap above the press (without: the PF's force stays capped for up to refit_s)."""
+    k, sigma, dt = 2000.0, 0.05, 1e-3
+    t = np.arange(0.0, 4.0, dt)
+    peak = np.where(t < 2.0, 2.0, 12.0)
+    u = np.zeros((t.size, 3))                 # one press per 2 s from 2 mm clear of the wall (at u = 0)
+    u[:, 0] = (peak / k + 0.002) * np.sin(np.pi * (t % 2.0) / 2.0) ** 2 - 0.002
+    force = np.zeros_like(u)
+    force[:, 0] = -k * np.maximum(u[:, 0], 0.0)
+    y = force + np.random.default_rng(5).normal(0, sigma, u.shape)
+    p = make("pf", model="contact", dim=3, seed=5, calibrate=True)
+    fits_at = []
+    for i in range(t.size):
+        before = p.fits
+        p.observe(t[i], y[i], u[i], arrival=t[i] + 0.05)
+        if p.fits > before:
+            fits_at.append(t[i])
+        if t[i] < 2.0:
+            cap = p.in_use()["f_max"]
+    assert p.contact_seen and cap < 12.0 - 3 * sigma, cap            # the light press's fit capped below 12 N
+    past = t[np.argmax((t >= 2.0) & (np.abs(force[:, 0]) > cap + 3 * sigma))]
+    later = [f for f in fits_at if f >= 2.0]
+    assert later and later[0] <= past + p.refit_s / 8 + dt, (past, fits_at)
+    assert p.in_use()["f_max"] >= 12.0 - 3 * sigma
