@@ -120,3 +120,39 @@ def test_contact_friction_axis_follows_sliding_direction():
             learned += 1
             assert e_fr < 0.7 * e_hold, (seed, e_fr, e_hold)
     assert learned >= 2, learned
+
+
+def _stiff_wall_with_spikes(seed, spike_every=150):
+    """A 10,000 N/m wall at u = 0 (obstacle on the + side): one press to 5 N, then 2.5 s in free space
+    sweeping from 3 mm clear up to 0.2 mm clear and back, the sensor's noise (0.05 N) with single
+    -0.3 N spikes (6 sds, pushing the wall's way) every ``spike_every`` samples in free space."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(0, 3.0, 1e-3)
+    press = t < 0.5
+    u = np.where(press, 5e-4 * np.sin(np.pi * t / 0.5) ** 2 - 1e-4,
+                 -1.6e-3 - 1.4e-3 * np.cos(2 * np.pi * (t - 0.5) / 1.25))
+    f = -1e4 * np.maximum(u, 0.0)
+    y = f + rng.normal(0, 0.05, t.size)
+    spikes = np.flatnonzero(~press)[::spike_every]
+    y[spikes] -= 0.3
+    return t, u, f, y
+
+
+def test_a_noise_spike_in_free_space_plants_no_wall():
+    """Sensor resetting waits for rescue_n consecutive unexplained samples: a single spike, which no
+    wall hypothesis explains, is noise, and planting a wall where the probe stands (c = u - |y| / k)
+    made the PF predict newtons when the probe swept back through that place, clear of the real
+    wall. The press, which the particles' prior did not explain, is still rescued and tracked."""
+    t, u, f, y = _stiff_wall_with_spikes(7)
+    clear = (t > 0.8) & (u < -1e-4)
+    pressed = (t > 0.35) & (t < 0.5)                     # the press's second half, seen 0.1 s late
+    err, rescues = {}, {}
+    for n in (1, 3):
+        p = predict.make("pf", model="contact", seed=3, side=(1.0,), k_min=5e3, k_max=2e4, f_max=20.0,
+                         sigma=0.05, eps=2e-6, q_c=1e-11, rescue_n=n)
+        out = _run(p, t, u, y, delay=100)
+        err[n] = [math.sqrt(np.mean((out[m] - f[m]) ** 2)) for m in (clear, pressed)]
+        rescues[n] = p.rescues
+    assert err[3][0] <= 0.1, err                 # within 2 sds of the noise wherever the probe is clear
+    assert err[1][0] >= 3 * err[3][0] + 0.1, err  # what a rescue on each spike did (the test can fail)
+    assert rescues[3] > 0 and err[3][1] <= 0.5, (err, rescues)   # 0.5 N of a 5 N press

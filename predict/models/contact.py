@@ -36,7 +36,7 @@ class ContactModel(Model):
 
     def __init__(self, dim=1, sigma=0.5, obs_noise=None, q_c=1e-5, q_logk=0.1, q_b=0.01,
                  flip_rate=0.0, c_range=0.05, k_min=100.0, k_max=1e4, b0=0.2, eps=2e-4, inject=0.05, f_max=20.0,
-                 side=None, friction=True, mu_max=1.0, q_mu=0.01, v_slip=0.005, lag=0.0, commit_n=10,
+                 side=None, friction=True, mu_max=1.0, q_mu=0.01, v_slip=0.005, lag=0.0, commit_n=10, rescue_n=3,
                  bin_size=(1.0, 1e-3, 0.1, 0.05)):
         super().__init__(dim, noise_or_gaussian(obs_noise, sigma))
         if not (0 < k_min < k_max):
@@ -44,8 +44,8 @@ class ContactModel(Model):
         self.q = np.array([q_c, q_logk, q_b], dtype=float)
         if np.any(self.q < 0) or q_mu < 0:
             raise ValueError("q_c, q_logk, q_b, q_mu must be >= 0")
-        if not (v_slip > 0 and math.isfinite(lag) and mu_max >= 0 and commit_n >= 1):
-            raise ValueError("need v_slip > 0, a finite lag, mu_max >= 0, commit_n >= 1")
+        if not (v_slip > 0 and math.isfinite(lag) and mu_max >= 0 and commit_n >= 1 and rescue_n >= 1):
+            raise ValueError("need v_slip > 0, a finite lag, mu_max >= 0, commit_n >= 1, rescue_n >= 1")
         self.flip_rate, self.c_range, self.b0, self.eps = float(flip_rate), float(c_range), float(b0), float(eps)
         self.logk_range = (math.log(k_min), math.log(k_max))
         self.bin_size = np.asarray(bin_size, dtype=float)
@@ -64,7 +64,7 @@ class ContactModel(Model):
         self._normal = int(hinge_axes[0]) if hinge_axes.size else -1
         self._fric = (~self._learn0) & (self._fixed0 == 0) & bool(friction) & (self._normal >= 0)
         self.mu_max, self.q_mu, self.v_slip, self.lag = float(mu_max), float(q_mu), float(v_slip), float(lag)
-        self.commit_n = int(commit_n)
+        self.commit_n, self.rescue_n = int(commit_n), int(rescue_n)
         self._consts = np.zeros(kernels.CP_SIZE)
         self._consts[:] = (self.eps, self.f_max, self.lag, self.v_slip, self.flip_rate, q_c, q_logk, q_b,
                            self.q_mu, math.sqrt(self.obs_var), self.obs_mean, self.commit_n, self._normal,
@@ -88,6 +88,7 @@ class ContactModel(Model):
             ax[r] = 0.0
         sc[kernels.SC_HAS_U] = sc[kernels.SC_FN] = 0.0     # no input seen yet; |f_n| = 0
         sc[kernels.SC_NBAD] = -1.0                         # no side commit done for rescue() yet
+        self._unexplained = np.zeros(self.dim, dtype=np.int64)   # consecutive samples no particle explains
 
     def committed_sides(self) -> list:
         """Per axis: the committed/fixed side (-1, 0, +1), or NaN while still learning it."""
@@ -161,22 +162,34 @@ class ContactModel(Model):
         return kernels.contact_commit(X, y, self._axis_state, self._scalar_state, self._consts)
 
     def rescue(self, rng, X, y, u):
-        """Sensor resetting: on axes where no particle explains y within 3 sd, replace a fraction
-        `inject` of the particles by hypotheses that fit (u, y) exactly: on a learned axis half a hinge
-        (side from the sign of y, k from its prior, c = u - side * |y| / k) and half a level (side 0, b = y);
+        """Sensor resetting: on axes where no particle explains y within 3 sd -- on a hinge axis whose
+        side is fixed or committed for `rescue_n` consecutive samples, elsewhere at once (a level axis
+        sees its level in every sample; a side still learned has its first contact to find) --
+        replace a fraction `inject` of the particles by hypotheses that fit (u, y) exactly: on a
+        learned axis half a hinge (side from the sign of y, k from its prior, c = u - side * |y| / k)
+        and half a level (side 0, b = y);
         on a fixed hinge axis only hinges of its side, and only if y pushes the right way; on a level
         axis a level.  Returns the axes touched (a heuristic mixture proposal; inject=0 turns it off).
-        The bookkeeping before it (_commit) already ran in the fused PF step when SC_NBAD >= 0."""
+        The bookkeeping before it (_commit) already ran in the fused PF step when SC_NBAD >= 0.
+        Where a wall is known, not on one unexplained sample: a noise spike in free space then planted
+        walls where the probe stood, which it pressed into on its way back (docs/predict.md: the
+        contact families' stiff walls)."""
         sc = self._scalar_state
         nbad = int(sc[kernels.SC_NBAD])
         sc[kernels.SC_NBAD] = -1.0
         if nbad < 0:
             nbad = self._commit(X, y)
+        unexplained = self._unexplained
+        if nbad == 0:
+            unexplained[:] = 0
+            return _NOAXES
+        np.copyto(unexplained, np.where(self._bad != 0, unexplained + 1, 0))
         m = int(math.ceil(self.inject * X.shape[0]))
-        if nbad == 0 or m == 0:
+        if m == 0:
             return _NOAXES
         touched = []
-        for a in np.flatnonzero(self._bad):
+        wall = (self._learn == 0) & (self._fixed != 0)      # a hinge axis whose side is known
+        for a in np.flatnonzero(unexplained >= np.where(wall, self.rescue_n, 1)):
             ya = y[a] - self.obs_mean
             if self._learn[a]:
                 side = np.where(np.arange(m) % 2 == 0, -1.0 if ya > 0 else 1.0, 0.0)
