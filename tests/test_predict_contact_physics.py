@@ -156,3 +156,23 @@ def test_a_noise_spike_in_free_space_plants_no_wall():
     assert err[3][0] <= 0.1, err                 # within 2 sds of the noise wherever the probe is clear
     assert err[1][0] >= 3 * err[3][0] + 0.1, err  # what a rescue on each spike did (the test can fail)
     assert rescues[3] > 0 and err[3][1] <= 0.5, (err, rescues)   # 0.5 N of a 5 N press
+
+
+def test_in_a_contact_the_particles_hold_an_unexplained_sample_is_rescued_at_once():
+    """Pressing a known wall (side fixed) whose place jumps by 0.3 mm mid-press: the particles hold a
+    contact and none explains the new force, so the first such sample is rescued (the wait is for
+    spikes in free space only)."""
+    t = np.arange(0, 0.6, 1e-3)
+    u = 4e-4 * np.sin(np.pi * t / 0.6) ** 2
+    wall = np.where(t < 0.3, 0.0, 3e-4)
+    f = -1e4 * np.maximum(u - wall, 0.0)
+    y = f + np.random.default_rng(2).normal(0, 0.05, t.size)
+    p = predict.make("pf", model="contact", seed=3, side=(1.0,), k_min=5e3, k_max=2e4, f_max=20.0,
+                     sigma=0.05, eps=2e-6, q_c=1e-11, rescue_n=3)
+    first_bad = None
+    for i in range(t.size):
+        before = p.rescues
+        p.observe(t[i], [y[i]], [u[i]])
+        if t[i] >= 0.3 and first_bad is None and p.model._bad[0]:
+            first_bad = (t[i], p.rescues - before)
+    assert first_bad is not None and first_bad[1] == 1, first_bad

@@ -163,17 +163,18 @@ class ContactModel(Model):
 
     def rescue(self, rng, X, y, u):
         """Sensor resetting: on axes where no particle explains y within 3 sd -- on a hinge axis whose
-        side is fixed or committed for `rescue_n` consecutive samples, elsewhere at once (a level axis
-        sees its level in every sample; a side still learned has its first contact to find) --
+        side is fixed or committed, while the particles hold it in free space, for `rescue_n`
+        consecutive samples; elsewhere at once (in a contact they hold, the wall is to be found again;
+        a level axis sees its level in every sample; a side still learned has its first contact) --
         replace a fraction `inject` of the particles by hypotheses that fit (u, y) exactly: on a
         learned axis half a hinge (side from the sign of y, k from its prior, c = u - side * |y| / k)
         and half a level (side 0, b = y);
         on a fixed hinge axis only hinges of its side, and only if y pushes the right way; on a level
         axis a level.  Returns the axes touched (a heuristic mixture proposal; inject=0 turns it off).
         The bookkeeping before it (_commit) already ran in the fused PF step when SC_NBAD >= 0.
-        Where a wall is known, not on one unexplained sample: a noise spike in free space then planted
-        walls where the probe stood, which it pressed into on its way back (docs/predict.md: the
-        contact families' stiff walls)."""
+        In free space by a known wall, not on one unexplained sample: a noise spike there planted walls
+        where the probe stood, which it pressed into on its way back (docs/predict.md: the contact
+        families' stiff walls)."""
         sc = self._scalar_state
         nbad = int(sc[kernels.SC_NBAD])
         sc[kernels.SC_NBAD] = -1.0
@@ -189,6 +190,10 @@ class ContactModel(Model):
             return _NOAXES
         touched = []
         wall = (self._learn == 0) & (self._fixed != 0)      # a hinge axis whose side is known
+        waiting = wall & (self._bad != 0) & (unexplained < self.rescue_n)
+        if waiting.any():                                   # in a contact the particles hold: at once
+            pressing = np.median(np.abs(self.output(X, u)), axis=0) > 3 * math.sqrt(self.obs_var)
+            unexplained[waiting & pressing] = self.rescue_n
         for a in np.flatnonzero(unexplained >= np.where(wall, self.rescue_n, 1)):
             ya = y[a] - self.obs_mean
             if self._learn[a]:
