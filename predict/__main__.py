@@ -48,4 +48,5 @@ def format_params(p: dict) -> str:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from .cli import run
+    run(main)

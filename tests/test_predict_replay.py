@@ -167,3 +167,15 @@ def test_a_summary_with_a_fitted_noise_law_is_written_as_its_spec(tmp_path):
     out = tmp_path / "s.json"
     write_json(str(out), {"fitted": {"obs_noise": law}})
     assert parse_noise(json.loads(out.read_text())["fitted"]["obs_noise"]) == law
+
+
+@pytest.mark.parametrize("module, args", [("predict", ["families", "--kind", "contact", "--seeds", "3000", "3003"]),
+                                          ("dashboards", ["offline", "--seeds", "3", "--duration", "1"])])
+def test_a_reader_that_stops_reading_ends_the_command_quietly(module, args):
+    """``... | head -1``: the first line is read and the pipe closed; the command ends with status 1 and
+    no traceback (it printed one per line it could not write)."""
+    p = subprocess.Popen([sys.executable, "-m", module, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert p.stdout.readline()
+    p.stdout.close()
+    _, err = p.communicate(timeout=300)
+    assert p.returncode == 1 and b"Traceback" not in err, err.decode()[-2000:]
