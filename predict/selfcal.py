@@ -41,6 +41,12 @@ REPLAY_DYNAMICS = 500
 #: first contact; the input lag is not fitted and lee2010's lead is its slave's controller, so it
 #: starts at the model's 0: on the contact families, which have none, -15 ms gave 0.16-0.69 x hold-last)
 FIRST_GUESS = {"contact": {k: v for k, v in defaults.CONTACT.items() if k not in ("side", "lag")}}   # side: any dim
+#: a dynamics fit resting on fewer independent prediction errors (fit._Stream.independent) is followed by
+#: the next after refit_s / 8, not refit_s. Motion families, tuning seeds 1000-1014, PF / grid-searched
+#: KF median / max: 0 (off) 0.92 / 1.31, 8 s streams 1.04 / 1.33; 30: 0.93 / 1.28, 1.01 / 1.20; 100 as
+#: refitting at refit_s / 8 always: 0.92 / 1.29, 1.00 / 1.20. Not 100: a 1 kHz stream at 100 ms delays
+#: holds about 50 in its 5,000 kept samples, and would refit four times a second for good
+SETTLED_INDEPENDENT = 30
 #: the dynamics' fitted parameters that the final prediction error counts (r = q / sigma^2 and tau_v;
 #: sigma is the errors' scale)
 FITTED_DYNAMICS = 2
@@ -381,6 +387,7 @@ class SelfCalibrating(Predictor):
         self._now = -math.inf                  # the latest time predicted at: an arrival time's proxy
         self._seen, self._next_count, self._next_fit = 0, FIRST_FIT, None
         self._excited = True                   # the last fit saw movement beyond the noise
+        self._independent = math.inf          # the independent prediction errors the last fit rested on
         self._watch = None                     # contact: _ContactWatch of the last fit that saw a contact
         self._refitted_at = -math.inf          # the sample time of the last refit
         self._params_excited = True            # the parameters in use came from such a fit (or the user)
@@ -427,9 +434,11 @@ class SelfCalibrating(Predictor):
             self._refitted_at = sample_time
             self._refit()
             # until a fit took or the start parameters held against one (contact: until it has seen a
-            # contact), or while the stream has not moved beyond its noise, look again soon
+            # contact), while the stream has not moved beyond its noise, or while the last fit rested
+            # on few independent errors, look again soon
             settled = ((self.refits_applied or self.start) and self._excited
-                       and (self.model != "contact" or self.contact_seen))
+                       and (self.model != "contact" or self.contact_seen)
+                       and self._independent >= SETTLED_INDEPENDENT)
             self._next_fit = sample_time + (self.refit_s if settled else self.refit_s / 8)
         return ok
 
@@ -446,7 +455,7 @@ class SelfCalibrating(Predictor):
         self._kept.clear()
         self._now = -math.inf
         self._seen, self._next_count, self._next_fit = 0, FIRST_FIT, None
-        self._watch, self._refitted_at = None, -math.inf
+        self._watch, self._refitted_at, self._independent = None, -math.inf, math.inf
         self._job, self._since = None, []      # a background fit still running is forgotten
         self._catching_up = None
         self.inner.reset()
@@ -530,7 +539,7 @@ class SelfCalibrating(Predictor):
         got.pop("prediction_rmse", None)
         independent = got.pop("independent", math.inf)
         excited = got.pop("excited", True)
-        keep = {"excited": excited, "contact_seen": self.contact_seen, "params": None,
+        keep = {"excited": excited, "contact_seen": self.contact_seen, "params": None, "independent": independent,
                 "contact_fit": {k: got[k] for k in ("noise", "in_contact")} if got.get("contact") else None}
         holding = not self.start and not self.refits_applied        # hold-last until now: any fit is better
         if not excited and not holding and self._params_excited:
@@ -578,6 +587,7 @@ class SelfCalibrating(Predictor):
         """A decision taken: ``inner`` (None: keep the filter in use) is up to date with every sample."""
         self.fits += 1
         self._excited, self.contact_seen = decision["excited"], decision["contact_seen"]
+        self._independent = decision["independent"]
         if inner is not None:
             self.sign, self.params = decision["sign"], decision["params"]
             self._params_excited = decision["excited"]

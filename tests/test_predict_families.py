@@ -41,8 +41,8 @@ def test_motion_with_defaults_is_near_a_kf_grid_searched_on_the_stream():
         vs_hold.append(pf / score(make("hold", dim=3), s))
     print("motion PF / best CV-KF:", np.round(ratios, 2), "median", np.median(ratios), "PF / hold:",
           np.round(vs_hold, 2))
-    # measured on these seeds: median 1.031, max 1.54; PF / hold-last at most 1.07 (seed 2005: 1.4 mm
-    # noise, 176 ms delays, where even the hindsight KF barely beats holding)
+    # measured on these seeds: median 1.02, max 1.47; PF / hold-last at most 1.02 (seed 2005: 1.4 mm
+    # noise, 176 ms delays and a 2 s outage at 1 s, where even the hindsight KF barely beats holding)
     assert np.median(ratios) <= 1.1 and max(ratios) <= 1.6, ratios
     assert max(vs_hold) <= 1.1, vs_hold
 
@@ -89,8 +89,8 @@ def test_contact_in_either_sign_convention_beats_hold_last():
             signs.append(p.contact_seen and p.sign == sign)
     print("contact PF / hold:", np.round(ratios, 2))
     assert all(signs), signs                            # contact seen, the sign convention detected
-    # measured on these seeds: median 0.10, max 0.13 (tuning seeds 1000-1014: median 0.08, max 0.15;
-    # seeds 8000-8029, looked at once: median 0.09, max 0.19)
+    # measured on these seeds: median 0.08, max 0.13 (tuning seeds 1000-1014: median 0.09, max 0.15;
+    # seeds 8000-8029: median 0.08, max 0.19)
     assert max(ratios) <= 0.35, ratios
 
 
