@@ -28,7 +28,7 @@ import math
 
 import numpy as np
 from numba import njit
-from scipy import optimize
+from scipy import optimize, stats
 
 from .metrics import diff_noise_sd
 
@@ -56,6 +56,8 @@ MIN_SHARE = 0.25
 KNEE_WIDTH = 0.5           # the hinge's softplus width eps, in knees (3 knees smears a stiff wall)
 WALK_C = 1.0               # the contact location's random walk q_c, in knees^2 per second
 WALK_B = 1.0               # a level's random walk q_b, in noise variances per second
+#: the robust first line of a contact axis reads this many of its in-contact samples (1 ms)
+ROBUST_POINTS = 150
 #: with no plateau seen, the force cap is this many times the peak seen (harder presses may come)
 CAP_HEADROOM = 3.0
 #: the misfit's autocorrelation widens the likelihood by at most sqrt((1 + 0.6) / (1 - 0.6)) = 2 (chosen
@@ -289,9 +291,11 @@ def fit_contact(y, u, sigma: float | None = None) -> dict:
         if on.sum() < 20 or np.ptp(u[on, a]) <= 0:
             side.append(0.0)
             continue
-        coef = np.polyfit(u[on, a], y[on, a], 1)
-        # once more without the outliers: one noise spike beyond the threshold in free space, centimetres
-        # from a stiff wall whose contacts span a millimetre of u, would set the slope by itself
+        coef = _robust_line(u[on, a], y[on, a])
+        # a robust line first, then, where some samples lie far off it, the least-squares line of the
+        # rest: one noise spike beyond the threshold in free space, centimetres from a stiff wall whose
+        # contacts span a millimetre of u, sets a least-squares slope by itself, and with it a misfit
+        # wide enough to keep itself an inlier
         resid = y[on, a] - np.polyval(coef, u[on, a])
         inlier = np.abs(resid) <= 4 * max(sigma, 1.4826 * float(np.median(np.abs(resid))))
         if inlier.sum() >= 20 and not inlier.all():
@@ -336,6 +340,14 @@ def fit_contact(y, u, sigma: float | None = None) -> dict:
             "in_contact": counts[main],
             "k_min": stiff / STIFFNESS_SPREAD, "k_max": stiff * STIFFNESS_SPREAD, "f_max": caps[main],
             "eps": KNEE_WIDTH * knee, "q_c": WALK_C * knee ** 2, "q_b": WALK_B * sigma ** 2}
+
+
+def _robust_line(x, y) -> np.ndarray:
+    """(slope, intercept) of the Theil-Sen line (scipy.stats.theilslopes: the median of pairwise slopes,
+    29 % breakdown) of at most ROBUST_POINTS samples spread evenly over the given ones."""
+    pick = np.linspace(0, x.size - 1, min(x.size, ROBUST_POINTS)).astype(int)
+    slope, intercept, _, _ = stats.theilslopes(y[pick], x[pick])
+    return np.array([slope, intercept])
 
 
 def _effective_misfit(resid, rows) -> float:

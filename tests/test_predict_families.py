@@ -89,8 +89,8 @@ def test_contact_in_either_sign_convention_beats_hold_last():
             signs.append(p.contact_seen and p.sign == sign)
     print("contact PF / hold:", np.round(ratios, 2))
     assert all(signs), signs                            # contact seen, the sign convention detected
-    # measured on these seeds: median 0.08, max 0.13 (tuning seeds 1000-1014: median 0.09, max 0.15;
-    # seeds 8000-8029: median 0.08, max 0.19)
+    # measured on these seeds: median 0.085, max 0.10 (tuning seeds 1000-1014: median 0.09, max 0.15;
+    # 3000-3020: 0.08, 0.22; 8000-8029: 0.08, 0.19; 9000-9039: 0.09, 0.14)
     assert max(ratios) <= 0.35, ratios
 
 
@@ -528,3 +528,21 @@ def test_a_press_past_the_fitted_cap_calls_for_the_next_fit_at_once():
     later = [f for f in fits_at if f >= 2.0]
     assert later and later[0] <= past + p.refit_s / 8 + dt, (past, fits_at)
     assert p.in_use()["f_max"] >= 12.0 - 3 * sigma
+
+
+def test_one_noise_spike_far_from_the_wall_does_not_set_the_contact_line():
+    """A 4,000 N/m wall pressed 0.5 mm deep, and in free space, 2 cm from it, a few noise spikes past
+    the in-contact threshold: the fit's line is the wall's (Theil-Sen first, then least squares on the
+    samples near it); a least-squares first line through the far spikes had slope ~0 and a misfit of
+    newtons (contact family seed 9037: 0.63 x hold-last)."""
+    rng = np.random.default_rng(3)
+    n = 4000
+    u = np.zeros((n, 3))
+    u[:, 0] = np.where(np.arange(n) % 1000 < 500, -0.02, 5e-4 * np.sin(np.linspace(0, 40 * np.pi, n)) ** 2)
+    f = np.zeros_like(u)
+    f[:, 0] = -4000.0 * np.maximum(u[:, 0], 0.0)
+    y = f + rng.normal(0, 0.05, f.shape)
+    y[[100, 1100, 2100, 3100], 0] = -0.25                  # 5 sds, pushing the wall's way, 2 cm clear of it
+    got = fit_contact(y, u)
+    assert got["contact"] and got["side"][0] == 1.0, got
+    assert got["stiffness"] == pytest.approx(4000.0, rel=0.2) and got["sigma"] <= 0.08, got
