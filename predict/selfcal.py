@@ -354,7 +354,7 @@ class _ContactWatch:
         self.left = in_contact
 
     def contradicted(self, y: np.ndarray) -> bool:
-        force = float(np.max(np.abs(y)))
+        force = max(map(abs, y.tolist()))       # (a 3-vector: the builtins are faster than numpy's here)
         if force > self.level:
             self.left -= 1
         return force > self.cap or self.left <= 0
@@ -594,7 +594,7 @@ class SelfCalibrating(Predictor):
             self.refits_applied += 1
             inner._counts = self.inner._counts     # the counts are of the samples given to this predictor, not of replays
             self.inner = inner
-        seen = decision.get("contact_fit")
+        seen = decision["contact_fit"]
         if seen is not None:
             self._watch = _ContactWatch(seen["noise"], seen["in_contact"], self.in_use()["f_max"])
 
